@@ -1,0 +1,82 @@
+"""The paper's passive case (v = 300 km/h, Table 1, 4 modes, dt = 1e-4) against MODEL.md's table."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import vbi_jax as vj
+
+SPEED = 300 / 3.6
+
+
+@pytest.fixture(scope="module")
+def passive():
+    return vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speed=SPEED, dt=1e-4, n_modes=4)
+
+
+def test_passive_peaks_match_paper(passive):
+    s = vj.summary(passive)
+    # MODEL.md: the consistent formulation lands within ~14 % of the printed body peaks (the paper's
+    # own equations are misprinted); the bridge is insensitive to those details: 2 %.
+    assert s["max_body_disp"] == pytest.approx(8.75e-3, rel=0.15)
+    assert s["t_max_body_disp"] == pytest.approx(0.69, abs=0.05)
+    assert s["max_body_acc"] == pytest.approx(0.466, rel=0.15)
+    assert s["t_max_body_acc"] == pytest.approx(0.72, abs=0.05)
+    assert s["max_midspan"] == pytest.approx(11.15e-3, rel=0.02)
+    assert s["t_max_midspan"] == pytest.approx(0.80, abs=0.05)
+    assert s["max_force"] == [0.0, 0.0]
+
+
+def test_default_duration_is_one_second_after_exit(passive):
+    assert float(passive.t[-1]) == pytest.approx((60.0 + 2.5) / SPEED + 1.0, abs=1.5e-4)
+    on = np.asarray(passive.on_span)
+    assert on[0].tolist() == [1.0, 0.0]
+    assert on[-1].tolist() == [0.0, 0.0]
+
+
+def test_static_loads_and_contact_force(passive):
+    veh = vj.paper_bogie()
+    P = np.asarray(veh.static_axle_loads())
+    # Lever rule (MODEL.md): P_j = (Mc·d_other/(d1+d2) + Mw)·g.
+    np.testing.assert_allclose(P, [(3040 / 2 + 1780) * 9.81] * 2, rtol=1e-14)
+    # Total contact force balances the weight once the vehicle is at rest on rigid ground ...
+    total = np.asarray(passive.contact_force).sum(axis=1)
+    before = np.asarray(passive.t) < 0.02
+    np.testing.assert_allclose(total[before], P.sum(), rtol=2e-3)
+    # ... and the beam's deflection is exactly the modal sum evaluated at midspan.
+    np.testing.assert_allclose(passive.deflection(30.0), passive.midspan, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(passive.deflection(jnp.array([30.0]))[:, 0], passive.midspan, rtol=1e-12, atol=1e-15)
+
+
+def test_wheels_follow_the_beam(passive):
+    xi = np.asarray(passive.axle_position)
+    on = np.asarray(passive.on_span).astype(bool)
+    w_at_axle = np.stack([np.asarray(passive.deflection(jnp.asarray(xi[k]))) for k in (0,)])  # shape check only
+    assert w_at_axle.shape == (1, passive.t.shape[0], 2)
+    for j in range(2):
+        k = np.flatnonzero(on[:, j])[::500]
+        w = np.array([float(vj.deflection(passive.bridge, passive.modal[i], xi[i, j])[0]) for i in k])
+        np.testing.assert_allclose(np.asarray(passive.wheel_disp)[k, j], w, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(np.asarray(passive.wheel_disp)[~on], 0.0)
+
+
+def test_float32_agrees_with_float64(passive):
+    s64 = vj.summary(passive)
+    t32 = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speed=SPEED, dt=1e-4, n_modes=4,
+                      dtype=jnp.float32)
+    assert t32.body_disp.dtype == jnp.float32
+    s32 = vj.summary(t32)
+    for key in ("max_body_disp", "max_body_acc", "max_midspan"):
+        assert s32[key] == pytest.approx(s64[key], rel=0.01), key
+
+
+def test_wheel_inertia_is_in_the_model():
+    # MODEL.md: the wheel-inertia terms change the paper case by well under 1 %, but they are there.
+    bridge = vj.paper_bridge()
+    full = vj.simulate(vj.paper_bogie(), bridge, speed=SPEED, duration=1.0)
+    veh = vj.paper_bogie()
+    light = vj.Vehicle(**{**veh.__dict__, "wheel_mass": np.zeros(2), "axle_loads": np.full(2, 1780 * 9.81)})
+    no_inertia = vj.simulate(light, bridge, speed=SPEED, duration=1.0)
+    rel = float(jnp.max(jnp.abs(full.midspan - no_inertia.midspan)) / jnp.max(jnp.abs(full.midspan)))
+    assert 1e-5 < rel < 1e-2

@@ -1,0 +1,26 @@
+"""vbi-jax: a differentiable vehicle–bridge interaction simulator in JAX.
+
+>>> import vbi_jax as vj
+>>> traj = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speed=300 / 3.6)
+>>> round(float(abs(traj.midspan).max()) * 1e3, 1)  # mm
+11.1
+"""
+
+from .bridge import (CriticalSpeeds, ModalProperties, ModeShapes, critical_speeds, deflection, modal_properties,
+                     mode_shapes, natural_frequencies)
+from .controllers import PID, SMC, ControlContext, Passive, Skyhook, actuator_settings, switching
+from .coupled import Kinematics
+from .metrics import peak, rms, summary
+from .params import (Bridge, Vehicle, biggs_bridge, biggs_vehicle, half_car, moving_force, paper_bogie,
+                     paper_bridge, sprung_mass)
+from .simulate import Trajectory, default_duration, simulate
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Bridge", "Vehicle", "moving_force", "sprung_mass", "half_car", "paper_bogie", "paper_bridge",
+    "biggs_vehicle", "biggs_bridge", "natural_frequencies", "critical_speeds", "CriticalSpeeds", "mode_shapes",
+    "ModeShapes", "modal_properties", "ModalProperties", "deflection", "Passive", "PID", "SMC", "Skyhook",
+    "ControlContext", "Kinematics", "actuator_settings", "switching", "simulate", "Trajectory", "default_duration",
+    "peak", "rms", "summary",
+]

@@ -1,0 +1,81 @@
+"""Input checks that run on concrete values before anything is compiled.
+
+Every check names the parameter, the offending value and the accepted range.
+Values that are JAX tracers (a parameter being differentiated or vmapped) are
+skipped: they were checked when the concrete pytree was built.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import jax
+import numpy as np
+
+
+def is_concrete(value: Any) -> bool:
+    """True if ``value`` holds no tracer (so it can be inspected now)."""
+    return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(value))
+
+
+def _as_array(name: str, value: Any) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a real number or array of numbers, got {value!r}") from exc
+    return arr
+
+
+def _fmt(arr: np.ndarray) -> str:
+    return repr(arr.item()) if arr.ndim == 0 else np.array2string(arr, precision=6)
+
+
+def check_real(name: str, value: Any, *, lower: float | None = None, upper: float | None = None,
+               lower_open: bool = False, upper_open: bool = False) -> None:
+    """Raise ``ValueError`` unless every element of ``value`` is finite and in range.
+
+    The range is ``lower <= value <= upper`` (strict where ``*_open``).
+    """
+    if not is_concrete(value):
+        return
+    arr = _as_array(name, value)
+    lo = "-inf" if lower is None else f"{lower:g}"
+    hi = "inf" if upper is None else f"{upper:g}"
+    rng = f"{'(' if lower_open or lower is None else '['}{lo}, {hi}{')' if upper_open or upper is None else ']'}"
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite and in {rng}, got {_fmt(arr)}")
+    if lower is not None and (np.any(arr <= lower) if lower_open else np.any(arr < lower)):
+        raise ValueError(f"{name} must be in {rng}, got {_fmt(arr)}")
+    if upper is not None and (np.any(arr >= upper) if upper_open else np.any(arr > upper)):
+        raise ValueError(f"{name} must be in {rng}, got {_fmt(arr)}")
+
+
+def check_positive(name: str, value: Any) -> None:
+    """Finite and strictly positive."""
+    check_real(name, value, lower=0.0, lower_open=True)
+
+
+def check_nonnegative(name: str, value: Any) -> None:
+    """Finite and >= 0."""
+    check_real(name, value, lower=0.0)
+
+
+def check_int(name: str, value: Any, *, lower: int, upper: int | None = None) -> int:
+    """An integer in ``[lower, upper]``; returns it as ``int``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        if isinstance(value, float) and math.isfinite(value) and value == int(value):
+            value = int(value)
+        else:
+            raise ValueError(f"{name} must be an integer in [{lower}, {upper if upper is not None else 'inf'}), got {value!r}")
+    value = int(value)
+    if value < lower or (upper is not None and value > upper):
+        raise ValueError(f"{name} must be an integer in [{lower}, {upper if upper is not None else 'inf'}], got {value}")
+    return value
+
+
+def check_choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
+    """One of ``choices``."""
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(repr(c) for c in choices)}; got {value!r}")
+    return value

@@ -1,0 +1,223 @@
+"""Suspension controllers as pure ``(init, command)`` pairs on pytrees.
+
+A controller is a frozen pytree dataclass: its gains are leaves (so
+``jax.grad`` reaches them), its choices (the switching function) are static.
+Each has two pure methods, in the spirit of optax's ``(init, update)``:
+
+* ``init(ctx) -> state``: the controller's own state (a PID integral, …);
+* ``command(state, kin, ctx) -> (demand, state)``: the demanded actuator
+  forces (n_axles,) [N] from the measured kinematics at the start of a
+  control period.
+
+The actuator sitting behind every active controller is described by three
+fields every active controller has (see :class:`ActuatorSettings`):
+``force_limit`` (saturation |U| ≤ U_max [N]), ``tau`` (first-order lag [s]) and
+``period`` (the control period [s], a whole multiple of the time step).  The
+simulator applies them uniformly; a controller only reads ``force_limit`` for
+anti-windup.  Defaults reproduce the paper: no limit, no lag, period = dt.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from ._pytree import pytree_dataclass, static_field
+from ._validate import check_choice, check_nonnegative, check_positive, is_concrete
+from .coupled import Kinematics
+from .params import Vehicle
+
+
+class ControlContext(NamedTuple):
+    """What a controller knows besides the measurement.
+
+    ``vehicle``: the plant's vehicle (a model-based controller may carry its own
+    copy instead); ``dt``: the control period [s].
+    """
+
+    vehicle: Vehicle
+    dt: Any
+
+
+def _check_actuator(name: str, force_limit, tau, period) -> None:
+    if force_limit is not None:
+        check_positive(f"{name}.force_limit", force_limit)
+    check_nonnegative(f"{name}.tau", tau)
+    if period is not None:
+        check_positive(f"{name}.period", period)
+
+
+def _per_actuator(name: str, value) -> None:
+    check_nonnegative(name, value)
+    if is_concrete(value) and np.ndim(value) > 1:
+        raise ValueError(f"{name} must be a scalar or one value per actuator, got shape {np.shape(value)}")
+
+
+@pytree_dataclass
+class Passive:
+    """No actuator force: the paper's passive suspension system (PSS)."""
+
+    def init(self, ctx: ControlContext):
+        return ()
+
+    def command(self, state, kin: Kinematics, ctx: ControlContext):
+        return jnp.zeros_like(kin.point_disp), state
+
+
+@pytree_dataclass
+class PID:
+    """PID on the body point above each axle, reference 0 (paper Eq. 19).
+
+    ``U_j = kp·e_j + ki·∫e_j dt + kd·ė_j`` with ``e_j = −(r1 + a_j r2)`` and
+    ``ė_j = −ḃ_j`` (the derivative of the measurement: no derivative kick).
+    The integral is the rectangle rule ``Σ e·dt`` over past control periods.
+    With a ``force_limit`` the integral is frozen while the actuator saturates
+    in the direction the error pushes (conditional-integration anti-windup).
+
+    Gains [N/m, N/(m·s), N·s/m] are scalars (all actuators) or (n_axles,).
+    Paper: ``kp = 11989, ki = 42264, kd = 20765``.
+    """
+
+    kp: Any
+    ki: Any
+    kd: Any
+    force_limit: Any = None
+    tau: Any = 0.0
+    period: Any = None
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "ki", "kd"):
+            _per_actuator(f"PID.{name}", getattr(self, name))
+        _check_actuator("PID", self.force_limit, self.tau, self.period)
+
+    def init(self, ctx: ControlContext):
+        return jnp.zeros((ctx.vehicle.n_axles,), jnp.result_type(ctx.dt, float))
+
+    def command(self, integral, kin: Kinematics, ctx: ControlContext):
+        e = -kin.point_disp
+        edot = -kin.point_vel
+        u = self.kp * e + self.ki * integral + self.kd * edot
+        grown = integral + e * ctx.dt
+        if self.force_limit is None:
+            return u, grown
+        winding = (jnp.abs(u) >= self.force_limit) & (e * u > 0)
+        return u, jnp.where(winding, integral, grown)
+
+
+@pytree_dataclass
+class Skyhook:
+    """Skyhook damping: ``U_j = −c_sky·ḃ_j`` [c_sky in N·s/m, scalar or (n_axles,)]."""
+
+    c_sky: Any
+    force_limit: Any = None
+    tau: Any = 0.0
+    period: Any = None
+
+    def __post_init__(self) -> None:
+        _per_actuator("Skyhook.c_sky", self.c_sky)
+        _check_actuator("Skyhook", self.force_limit, self.tau, self.period)
+
+    def init(self, ctx: ControlContext):
+        return ()
+
+    def command(self, state, kin: Kinematics, ctx: ControlContext):
+        return -self.c_sky * kin.point_vel, state
+
+
+BOUNDARIES = ("sign", "sat", "tanh")
+
+
+def switching(boundary: str, s, phi):
+    """The SMC switching function of the sliding variable ``s``.
+
+    ``sign``: sgn(s) (the paper; zero derivative); ``sat``: clip(s/φ, −1, 1);
+    ``tanh``: tanh(s/φ).  ``phi`` is the boundary-layer width (units of s).
+    """
+    if boundary == "sign":
+        return jnp.sign(s)
+    if boundary == "sat":
+        return jnp.clip(s / phi, -1.0, 1.0)
+    return jnp.tanh(s / phi)
+
+
+def passive_point_acceleration(vehicle: Vehicle, kin: Kinematics):
+    """``f_y`` (n_axles,) [m/s²]: the acceleration of ``y = b`` with no actuator force."""
+    T = vehicle.body_map()
+    susp = vehicle.k * (kin.point_disp - kin.wheel_disp) + vehicle.c * (kin.point_vel - kin.wheel_vel)
+    return T @ ((T.T @ (-susp)) / vehicle.body_mass_diag())
+
+
+def input_matrix(vehicle: Vehicle):
+    """``B = T M_b⁻¹ Tᵀ`` (n_axles, n_axles): ``ÿ = f_y + B U`` (MODEL.md's B for the bogie)."""
+    T = vehicle.body_map()
+    return (T / vehicle.body_mass_diag()) @ T.T
+
+
+@pytree_dataclass
+class SMC:
+    """Sliding-mode control (paper Section 2.5, as MODEL.md resolves it).
+
+    Sliding variable ``s_j = α e_j + ė_j`` [m/s], ``e = −y``, ``y = b``.  The
+    equivalent control ``u_eq = B⁻¹(−α ẏ − f_y)`` makes ``ṡ = 0`` for the
+    controller's own vehicle model; the total demand is
+    ``U = u_eq + k·switch(s)``.
+
+    Attributes:
+      alpha: sliding-surface slope α [1/s], > 0.
+      k: switching gain [N], ≥ 0; scalar or (n_axles,).
+      phi: boundary-layer width [m/s], > 0 (ignored by ``sign``).
+      model: the controller's vehicle model (``None``: the plant's own);
+        a different one studies robustness to model error.
+      boundary: static; ``"sign"`` (the paper), ``"sat"`` or ``"tanh"``.
+    """
+
+    alpha: Any
+    k: Any
+    phi: Any = 1e-3
+    model: Vehicle | None = None
+    force_limit: Any = None
+    tau: Any = 0.0
+    period: Any = None
+    boundary: str = static_field(default="sign")
+
+    def __post_init__(self) -> None:
+        check_choice("SMC.boundary", self.boundary, BOUNDARIES)
+        check_positive("SMC.alpha", self.alpha)
+        _per_actuator("SMC.k", self.k)
+        check_positive("SMC.phi", self.phi)
+        _check_actuator("SMC", self.force_limit, self.tau, self.period)
+        if self.model is not None and not isinstance(self.model, Vehicle):
+            raise ValueError(f"SMC.model must be a Vehicle or None, got {type(self.model).__name__}")
+
+    def init(self, ctx: ControlContext):
+        return ()
+
+    def sliding_variable(self, kin: Kinematics):
+        """``s`` (n_axles,) [m/s]."""
+        return -self.alpha * kin.point_disp - kin.point_vel
+
+    def command(self, state, kin: Kinematics, ctx: ControlContext):
+        model = ctx.vehicle if self.model is None else self.model
+        f_y = passive_point_acceleration(model, kin)
+        u_eq = jnp.linalg.solve(input_matrix(model), -self.alpha * kin.point_vel - f_y)
+        s = self.sliding_variable(kin)
+        return u_eq + self.k * switching(self.boundary, s, self.phi), state
+
+
+CONTROLLERS = ("passive", "pid", "smc", "skyhook")
+
+
+class ActuatorSettings(NamedTuple):
+    """The actuator behind a controller, read from its fields (``None`` where it has none)."""
+
+    force_limit: Any
+    tau: Any
+    period: Any
+
+
+def actuator_settings(controller) -> ActuatorSettings:
+    """``force_limit``, ``tau`` and ``period`` of ``controller`` (defaults for :class:`Passive`)."""
+    return ActuatorSettings(getattr(controller, "force_limit", None), getattr(controller, "tau", 0.0),
+                            getattr(controller, "period", None))

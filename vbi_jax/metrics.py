@@ -1,0 +1,60 @@
+"""Peaks and RMS values of time histories, with the time window stated.
+
+A window is ``(t0, t1)`` [s], inclusive; ``None`` means the whole record.
+All functions are differentiable (masked means, not slicing) and jit-safe.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax.numpy as jnp
+
+
+def _mask(t, window):
+    t = jnp.asarray(t)
+    if window is None:
+        return jnp.ones_like(t, dtype=bool)
+    t0, t1 = window
+    return (t >= t0) & (t <= t1)
+
+
+def peak(values, t, window=None):
+    """``(max |values|, time of it)`` over ``window``; ``values`` (T,) or (T, k) → per column."""
+    values = jnp.asarray(values)
+    mask = _mask(t, window)
+    if values.ndim == 2:
+        mask = mask[:, None]
+    a = jnp.where(mask, jnp.abs(values), -jnp.inf)
+    i = jnp.argmax(a, axis=0)
+    return jnp.max(a, axis=0), jnp.asarray(t)[i]
+
+
+def rms(values, t, window=None):
+    """Root mean square of ``values`` (T,) or (T, k) over the samples in ``window``."""
+    values = jnp.asarray(values)
+    mask = _mask(t, window).astype(values.dtype)
+    if values.ndim == 2:
+        mask = mask[:, None]
+    return jnp.sqrt(jnp.sum(mask * values**2, axis=0) / jnp.sum(mask, axis=0))
+
+
+def summary(traj, window=None) -> dict[str, Any]:
+    """Peaks (with their times) and RMS values of a :class:`~vbi_jax.Trajectory` as plain floats.
+
+    Keys: ``max_body_disp`` [m], ``t_max_body_disp`` [s], ``max_body_acc`` [m/s²],
+    ``t_max_body_acc``, ``max_midspan`` [m], ``t_max_midspan``, ``max_force`` [N]
+    (list per actuator), ``t_max_force``, ``rms_body_disp``, ``rms_body_acc``,
+    and ``rms_window`` [s] — the window the RMS values and peaks were taken over.
+    """
+    t = traj.t
+    out: dict[str, Any] = {}
+    for key, values in (("body_disp", traj.body_disp), ("body_acc", traj.body_acc), ("midspan", traj.midspan)):
+        v, tv = peak(values, t, window)
+        out[f"max_{key}"], out[f"t_max_{key}"] = float(v), float(tv)
+    v, tv = peak(traj.force, t, window)
+    out["max_force"], out["t_max_force"] = [float(a) for a in v], [float(a) for a in tv]
+    out["rms_body_disp"] = float(rms(traj.body_disp, t, window))
+    out["rms_body_acc"] = float(rms(traj.body_acc, t, window))
+    out["rms_window"] = [float(t[0]), float(t[-1])] if window is None else [float(window[0]), float(window[1])]
+    return out

@@ -1,0 +1,247 @@
+"""``simulate``: one fixed-step RK4 rollout in a single ``jax.lax.scan``.
+
+Per step ``k`` (time ``t_k = k·dt``): the controller reads the measured
+kinematics at ``t_k`` (every ``m``-th step, ``m = period/dt``), its demand is
+saturated at the force limit, and the actuator force over the step is held
+(zero-order hold) or follows the exact first-order-lag response
+``U(h) = D + (U_k − D)·exp(−h/τ)``.  The recorded sample ``k`` is the state at
+``t_k`` and the accelerations evaluated there with that step's force.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import controllers as ctl
+from ._validate import check_int, check_positive, is_concrete
+from .bridge import deflection, natural_frequencies
+from .coupled import build_system, evaluate, observe, vector_field
+from .integrate import rk4
+from .params import Bridge, Vehicle
+
+RK4_STABILITY_LIMIT = 2.78
+"""ω·dt above which classical RK4 is unstable for an undamped oscillator (2√2 ≈ 2.83, with margin)."""
+
+MAX_MODES = 4096
+
+
+class Trajectory(NamedTuple):
+    """Time histories of one rollout; ``T`` samples, ``m`` axles, ``n`` modes.
+
+    All in SI units: ``t`` (T,) [s]; ``body_disp`` r1, ``body_pitch`` r2 [rad],
+    ``body_vel``, ``body_acc`` r̈1, ``body_pitch_acc`` r̈2 (T,) (zeros for DOFs
+    the vehicle lacks); ``point_disp`` b_j, ``point_vel`` ḃ_j (T, m);
+    ``wheel_disp`` z_j, ``wheel_vel`` ż_j (T, m); ``axle_position`` ξ_j and
+    ``on_span`` Ψ_j (T, m); ``contact_force`` R_j (T, m) [N], upward on the wheel;
+    ``force`` applied actuator force and ``demand`` the controller's (saturated)
+    demand (T, m) [N]; ``modal`` q and ``modal_vel`` q̇ (T, n); ``midspan``
+    w(L/2, t) (T,) [m]; ``bridge`` the span, for :meth:`deflection`.
+    """
+
+    t: jnp.ndarray
+    body_disp: jnp.ndarray
+    body_pitch: jnp.ndarray
+    body_vel: jnp.ndarray
+    body_acc: jnp.ndarray
+    body_pitch_acc: jnp.ndarray
+    point_disp: jnp.ndarray
+    point_vel: jnp.ndarray
+    wheel_disp: jnp.ndarray
+    wheel_vel: jnp.ndarray
+    axle_position: jnp.ndarray
+    on_span: jnp.ndarray
+    contact_force: jnp.ndarray
+    force: jnp.ndarray
+    demand: jnp.ndarray
+    modal: jnp.ndarray
+    modal_vel: jnp.ndarray
+    midspan: jnp.ndarray
+    bridge: Bridge
+
+    def deflection(self, x):
+        """``w(x, t)`` (T, P) [m] at positions ``x`` (P,) [m] (a scalar gives (T,))."""
+        w = deflection(self.bridge, self.modal, x)
+        return w[..., 0] if jnp.ndim(x) == 0 else w
+
+
+def default_duration(vehicle: Vehicle, bridge: Bridge, speed) -> float:
+    """Until one second after the last axle leaves the span [s]."""
+    return float((bridge.L + float(vehicle.spread)) / speed + 1.0)
+
+
+def stability_frequency(vehicle: Vehicle, bridge: Bridge, n_modes: int) -> float:
+    """An upper estimate of the fastest rate in the model [rad/s]: highest mode, body bounce/pitch, damping."""
+    rates = [float(natural_frequencies(bridge, n_modes)[-1])]
+    modal_c = float(bridge.c) / float(bridge.mu) + 2 * float(bridge.zeta) * rates[0]
+    rates.append(modal_c)
+    if vehicle.body_dofs:
+        T = np.asarray(vehicle.body_map())
+        m = np.asarray(vehicle.body_mass_diag())
+        K = (T * np.asarray(vehicle.k)[:, None]).T @ T / np.sqrt(np.outer(m, m))
+        C = (T * np.asarray(vehicle.c)[:, None]).T @ T / np.sqrt(np.outer(m, m))
+        rates.append(float(np.sqrt(np.max(np.linalg.eigvalsh(K)))))
+        rates.append(float(np.max(np.linalg.eigvalsh(C))))
+    return max(rates)
+
+
+def _control_multiple(period, dt) -> int:
+    if period is None:
+        return 1
+    if not is_concrete((period, dt)):
+        raise ValueError("controller period and dt must be concrete numbers (not traced) to set the control rate")
+    ratio = float(period) / float(dt)
+    m = round(ratio)
+    if m < 1 or abs(ratio - m) > 1e-6 * max(1.0, ratio):
+        raise ValueError(f"controller period must be a positive whole multiple of dt = {float(dt):g} s, "
+                         f"got period = {float(period):g} s ({ratio:g} steps)")
+    return m
+
+
+def check_controller(controller, vehicle: Vehicle) -> None:
+    """Refuse a controller the simulator cannot run on ``vehicle``."""
+    known = (ctl.Passive, ctl.PID, ctl.SMC, ctl.Skyhook)
+    if not isinstance(controller, known) and not (hasattr(controller, "init") and hasattr(controller, "command")):
+        raise ValueError(f"controller must be one of Passive, PID, SMC, Skyhook (or provide init/command), "
+                         f"got {type(controller).__name__}")
+    if isinstance(controller, ctl.SMC):
+        model = controller.model if controller.model is not None else vehicle
+        if model.body_dofs != vehicle.n_axles or model.n_axles != vehicle.n_axles:
+            raise ValueError("SMC needs one actuator per body DOF (n_axles == body_dofs, e.g. the half-car "
+                             f"bogie or the sprung mass); got n_axles = {vehicle.n_axles}, "
+                             f"body_dofs = {model.body_dofs}")
+    for name in ("kp", "ki", "kd", "c_sky", "k"):
+        gain = getattr(controller, name, None)
+        if gain is not None and is_concrete(gain) and np.ndim(gain) == 1 and np.shape(gain)[0] != vehicle.n_axles:
+            raise ValueError(f"{type(controller).__name__}.{name} has {np.shape(gain)[0]} entries; "
+                             f"the vehicle has {vehicle.n_axles} actuators")
+
+
+def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: float = 1e-4,
+             duration: float | None = None, n_modes: int = 4, dtype: Any = None,
+             unroll: int = 1) -> Trajectory:
+    """Run one crossing at constant ``speed`` [m/s].
+
+    Args:
+      vehicle, bridge: parameter pytrees (see :mod:`vbi_jax.params`).
+      controller: ``Passive()`` (default), ``PID``, ``SMC``, ``Skyhook``.
+      speed: [m/s], > 0.  The front axle is at the left support at t = 0.
+      dt: RK4 step [s], > 0 and below the RK4 stability limit of the model.
+      duration: simulated time [s]; ``None`` = until 1 s after the last axle
+        leaves the span.  ``ceil(duration/dt)`` steps are taken.
+      n_modes: number of beam modes (static: it sets shapes).
+      dtype: cast every parameter to this floating dtype (e.g. ``jnp.float32``).
+      unroll: ``lax.scan`` unroll factor (static; performance only).
+
+    Returns:
+      A :class:`Trajectory`.  Differentiable w.r.t. every numeric leaf of
+      ``vehicle``, ``bridge``, ``controller``, and ``speed``/``dt``.
+
+    Raises:
+      ValueError: bad input, naming the parameter and the accepted range,
+        before anything is compiled.
+    """
+    controller = ctl.Passive() if controller is None else controller
+    if not isinstance(vehicle, Vehicle):
+        raise ValueError(f"vehicle must be a vbi_jax.Vehicle, got {type(vehicle).__name__}")
+    if not isinstance(bridge, Bridge):
+        raise ValueError(f"bridge must be a vbi_jax.Bridge, got {type(bridge).__name__}")
+    check_positive("speed", speed)
+    check_positive("dt", dt)
+    n_modes = check_int("n_modes", n_modes, lower=1, upper=MAX_MODES)
+    unroll = check_int("unroll", unroll, lower=1, upper=1024)
+    check_controller(controller, vehicle)
+    settings = ctl.actuator_settings(controller)
+    if duration is None:
+        if not is_concrete((speed, bridge.L, vehicle.axle_offsets)):
+            raise ValueError("duration must be given when speed, bridge.L or the axle offsets are traced "
+                             "(under jax.grad/vmap); the default depends on them")
+        duration = default_duration(vehicle, bridge, speed)
+    check_positive("duration", duration)
+    if not is_concrete((duration, dt)):
+        raise ValueError("duration and dt must be concrete numbers: they set the number of steps")
+    ratio = float(duration) / float(dt)
+    if ratio < 1.0 - 1e-9:
+        raise ValueError(f"duration must be at least one time step dt = {float(dt):g} s, got {float(duration):g} s")
+    n_steps = max(1, round(ratio)) if abs(ratio - round(ratio)) < 1e-6 * max(1.0, ratio) else math.ceil(ratio)
+    if is_concrete((vehicle, bridge, dt)):
+        w_max = stability_frequency(vehicle, bridge, n_modes)
+        if w_max * float(dt) > RK4_STABILITY_LIMIT:
+            raise ValueError(f"dt = {float(dt):g} s is above the RK4 stability limit {RK4_STABILITY_LIMIT}/ω_max = "
+                             f"{RK4_STABILITY_LIMIT / w_max:.3g} s for this model (ω_max = {w_max:.4g} rad/s, "
+                             f"n_modes = {n_modes}); use dt in (0, {RK4_STABILITY_LIMIT / w_max:.3g}]")
+    m_period = _control_multiple(settings.period, dt)
+
+    if dtype is not None:
+        cast = partial(_cast_floats, dtype=jnp.dtype(dtype))
+        vehicle, bridge, controller, speed, dt = cast((vehicle, bridge, controller, speed, dt))
+    return _rollout(vehicle, bridge, controller, speed, dt, m_period, n_steps=n_steps, n_modes=n_modes,
+                    unroll=unroll)
+
+
+def _cast_floats(tree, dtype):
+    def cast(leaf):
+        arr = jnp.asarray(leaf)
+        return arr.astype(dtype) if jnp.issubdtype(arr.dtype, jnp.floating) or jnp.issubdtype(arr.dtype, jnp.integer) else arr
+    return jax.tree_util.tree_map(cast, tree)
+
+
+@partial(jax.jit, static_argnames=("n_steps", "n_modes", "unroll"))
+def _rollout(vehicle, bridge, controller, speed, dt, m_period, *, n_steps: int, n_modes: int, unroll: int):
+    dtype = jnp.result_type(speed, dt, bridge.L)
+    speed = jnp.asarray(speed, dtype)
+    dt = jnp.asarray(dt, dtype)
+    system = build_system(vehicle, bridge, speed, n_modes)
+    settings = ctl.actuator_settings(controller)
+    ctx = ctl.ControlContext(vehicle=vehicle, dt=dt * m_period)
+    step_rk4 = rk4(vector_field(system))
+    m = vehicle.n_axles
+    x0 = jnp.zeros((system.n_state,), dtype)
+    zero_force = jnp.zeros((m,), dtype)
+    tau = jnp.asarray(settings.tau, dtype)
+    lagged = tau > 0
+    safe_tau = jnp.where(lagged, tau, 1.0)
+
+    def body(carry, k):
+        x, force0, demand, cstate = carry
+        t = k.astype(dtype) * dt
+        kin = observe(system, x, t)
+        new_demand, new_cstate = controller.command(cstate, kin, ctx)
+        new_demand = jnp.asarray(new_demand, dtype)
+        if settings.force_limit is not None:
+            new_demand = jnp.clip(new_demand, -settings.force_limit, settings.force_limit)
+        update = (k % m_period) == 0
+        demand = jnp.where(update, new_demand, demand)
+        cstate = jax.tree_util.tree_map(lambda new, old: jnp.where(update, new, old), new_cstate, cstate)
+
+        def force_at(h):
+            decay = jnp.where(lagged, jnp.exp(-h / safe_tau), 0.0)
+            return demand + (force0 - demand) * decay
+
+        f0 = force_at(0.0)
+        ev = evaluate(system, x, t, f0)
+        x_next = step_rk4(x, t, dt, force_at, k1=ev.xdot)
+        out = (t, ev.kin.body_disp, ev.kin.body_vel, ev.body_acc, ev.kin.point_disp, ev.kin.point_vel,
+               ev.kin.wheel_disp, ev.kin.wheel_vel, ev.on_span, ev.contact_force, f0, demand,
+               x[2 * system.n_body:2 * system.n_body + n_modes], x[2 * system.n_body + n_modes:])
+        return (x_next, force_at(dt), demand, cstate), out
+
+    carry0 = (x0, zero_force, zero_force, controller.init(ctx))
+    _, out = jax.lax.scan(body, carry0, jnp.arange(n_steps), unroll=unroll)
+    (t, r, rd, rdd, b, bd, z, zd, on, contact, force, demand, q, qd) = out
+    nb = system.n_body
+
+    def dof(a, i):
+        return a[:, i] if nb > i else jnp.zeros_like(t)
+
+    xi = speed * t[:, None] + system.lead[None, :]
+    midspan = deflection(bridge, q, jnp.asarray([bridge.L / 2], dtype))[:, 0]
+    return Trajectory(t=t, body_disp=dof(r, 0), body_pitch=dof(r, 1), body_vel=dof(rd, 0), body_acc=dof(rdd, 0),
+                      body_pitch_acc=dof(rdd, 1), point_disp=b, point_vel=bd, wheel_disp=z, wheel_vel=zd,
+                      axle_position=xi, on_span=on, contact_force=contact, force=force, demand=demand,
+                      modal=q, modal_vel=qd, midspan=midspan, bridge=bridge)
