@@ -8,7 +8,8 @@
 
 from .bridge import (CriticalSpeeds, ModalProperties, ModeShapes, critical_speeds, deflection, modal_properties,
                      mode_shapes, natural_frequencies)
-from .controllers import PID, SMC, ControlContext, Passive, Skyhook, actuator_settings, switching
+from .controllers import (PID, SMC, ControlContext, Passive, Skyhook, actuator_settings, paper_pid, paper_smc,
+                          switching)
 from .coupled import Kinematics
 from .metrics import peak, rms, summary
 from .params import (Bridge, Vehicle, biggs_bridge, biggs_vehicle, half_car, moving_force, paper_bogie,
@@ -21,6 +22,6 @@ __all__ = [
     "Bridge", "Vehicle", "moving_force", "sprung_mass", "half_car", "paper_bogie", "paper_bridge",
     "biggs_vehicle", "biggs_bridge", "natural_frequencies", "critical_speeds", "CriticalSpeeds", "mode_shapes",
     "ModeShapes", "modal_properties", "ModalProperties", "deflection", "Passive", "PID", "SMC", "Skyhook",
-    "ControlContext", "Kinematics", "actuator_settings", "switching", "simulate", "Trajectory", "default_duration",
+    "ControlContext", "paper_pid", "paper_smc", "Kinematics", "actuator_settings", "switching", "simulate", "Trajectory", "default_duration",
     "peak", "rms", "summary",
 ]

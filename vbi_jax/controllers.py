@@ -221,3 +221,24 @@ def actuator_settings(controller) -> ActuatorSettings:
     """``force_limit``, ``tau`` and ``period`` of ``controller`` (defaults for :class:`Passive`)."""
     return ActuatorSettings(getattr(controller, "force_limit", None), getattr(controller, "tau", 0.0),
                             getattr(controller, "period", None))
+
+
+PAPER_PID_GAINS = (11989.0, 42264.0, 20765.0)
+"""The paper's PID gains (Kp [N/m], Ki [N/(m·s)], Kd [N·s/m]), Section 2.4."""
+
+PAPER_SMC_GAINS = (20.0, 85.0)
+"""(α [1/s], k [N]) for the paper's SMC with ``sign`` switching.  The paper does not print them;
+these were found by the grid search in :func:`vbi_jax.reproduce.search_smc_gains` (see
+``results/paper/README.md``): k sets the step-rate chattering and so the peak body acceleration
+(0.056 m/s² in the paper); α barely matters once the body slides on s = 0."""
+
+
+def paper_pid(**actuator) -> PID:
+    """``PID`` with the paper's gains (both actuators)."""
+    return PID(*PAPER_PID_GAINS, **actuator)
+
+
+def paper_smc(boundary: str = "sign", **kwargs) -> SMC:
+    """``SMC`` with the gains used to reproduce the paper (``sign`` switching by default)."""
+    alpha, k = PAPER_SMC_GAINS
+    return SMC(alpha=kwargs.pop("alpha", alpha), k=kwargs.pop("k", k), boundary=boundary, **kwargs)

@@ -7,16 +7,19 @@ State layout (``n_b`` body DOFs, ``n`` modes)::
 Wheels are kinematic: ``z_j = Σ φ_i(ξ_j) q_i`` while axle ``j`` is on the span
 and ``0`` on the rigid approach and exit track.  The beam's mass matrix
 ``N·I + Σ_j Ψ_j Mw_j φ(ξ_j) φ(ξ_j)ᵀ`` is inverted by the Woodbury identity,
-so the cost per evaluation is ``O(n·n_axles + n_axles³)``.
+so the cost per evaluation is ``O(n·n_axles + n_axles³)``; everything that
+depends on time but not on the state (mode shapes at the axles, the Woodbury
+weights) is a :class:`Geometry`, computed once per instant and shared.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
-from .bridge import ModalProperties, mode_shapes, modal_properties
+from .bridge import ModalProperties, ModeShapes, modal_properties, wavenumbers
 from .params import Bridge, Vehicle
 
 
@@ -61,6 +64,56 @@ def build_system(vehicle: Vehicle, bridge: Bridge, speed, n_modes: int) -> Coupl
     )
 
 
+UNROLL_CONTRACTION = 16
+"""Contractions over at most this many terms are written as unrolled sums (fusable elementwise work)."""
+
+
+def matvec(A, x):
+    """``A @ x`` for a small (r, c) matrix, as a fusable multiply-and-sum (no separate dot kernel)."""
+    if A.shape[1] == 0:
+        return jnp.zeros(A.shape[:1], A.dtype)
+    if A.shape[1] <= UNROLL_CONTRACTION:
+        return sum((A[:, i] * x[i] for i in range(1, A.shape[1])), A[:, 0] * x[0])
+    return jnp.sum(A * x[None, :], axis=1)
+
+
+def rmatvec(A, y):
+    """``A.T @ y`` for a small (r, c) matrix, fusable."""
+    if A.shape[0] == 0:
+        return jnp.zeros(A.shape[1:], A.dtype)
+    if A.shape[0] <= UNROLL_CONTRACTION:
+        return sum((A[i] * y[i] for i in range(1, A.shape[0])), A[0] * y[0])
+    return jnp.sum(A * y[:, None], axis=0)
+
+
+def small_solve(A, b):
+    """Solve ``A x = b`` for a small (m, m) ``A`` whose leading minors are positive.
+
+    ``N I + D ΦᵀΦ`` (D ≥ 0 diagonal) is such a matrix: it is similar to a
+    symmetric positive definite one, so elimination needs no pivoting.
+    Gaussian elimination unrolled over the static size ``m``:
+    a handful of fused elementwise operations instead of a LAPACK call per
+    evaluation (``m`` is the number of axles, 1 or 2 for the paper's vehicles).
+    """
+    m = A.shape[0]
+    if m == 1:
+        return b / A[0]
+    if m == 2:  # Cramer's rule: a few scalar operations that fuse with their neighbours
+        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+        return jnp.stack([A[1, 1] * b[0] - A[0, 1] * b[1], A[0, 0] * b[1] - A[1, 0] * b[0]]) / det
+    for k in range(m - 1):
+        f = A[k + 1:, k] / A[k, k]
+        A = A.at[k + 1:, :].add(-f[:, None] * A[k:k + 1, :])
+        b = b.at[k + 1:].add(-f * b[k])
+    x = [None] * m
+    for k in reversed(range(m)):
+        acc = b[k]
+        for j in range(k + 1, m):
+            acc = acc - A[k, j] * x[j]
+        x[k] = acc / A[k, k]
+    return jnp.stack(x)
+
+
 def split_state(system: CoupledSystem, x):
     """``(r, ṙ, q, q̇)`` views of the flat state ``x`` (n_state,)."""
     nb, n = system.n_body, system.n_modes
@@ -72,6 +125,90 @@ def axle_positions(system: CoupledSystem, t):
     xi = system.speed * t + system.lead
     on = ((xi >= 0) & (xi <= system.bridge.L)).astype(xi.dtype)
     return xi, on
+
+
+class Geometry(NamedTuple):
+    """Everything at one instant that depends on time and parameters but not on the state.
+
+    ``t`` [s]; ``position`` ξ_j and ``on_span`` Ψ_j (m,); ``shapes`` φ, φ', φ''
+    at the axles (m, n), zero off the span; ``woodbury`` W = (N I + D ΦᵀΦ)⁻¹ D
+    (m, m) with D = diag(Ψ Mw), so that the beam's mass matrix inverts as
+    ``M⁻¹ y = (y − Φ W Φᵀ y) / N``.
+    """
+
+    t: jnp.ndarray
+    position: jnp.ndarray
+    on_span: jnp.ndarray
+    shapes: ModeShapes
+    woodbury: jnp.ndarray
+
+
+def _assemble_geometry(system: CoupledSystem, t, xi, on, sin_kx, cos_kx) -> Geometry:
+    """Geometry from ``sin(κ_i ξ_j)``, ``cos(κ_i ξ_j)`` (m, n)."""
+    kappa = wavenumbers(system.bridge, system.n_modes)[None, :]
+    mask = on[:, None]
+    phi = mask * sin_kx
+    shapes = ModeShapes(phi, mask * kappa * cos_kx, -(kappa**2) * phi)
+    m = phi.shape[0]
+    mw = on * system.vehicle.wheel_mass
+    gram = jnp.stack([matvec(phi, phi[j]) for j in range(m)], axis=1) if m <= UNROLL_CONTRACTION else phi @ phi.T
+    N = system.modal.mass
+    coupling = N * jnp.eye(m, dtype=gram.dtype) + mw[:, None] * gram
+    woodbury = jnp.stack([small_solve(coupling, mw * e) for e in jnp.eye(m, dtype=gram.dtype)], axis=1)
+    return Geometry(t=t, position=xi, on_span=on, shapes=shapes, woodbury=woodbury)
+
+
+def geometry(system: CoupledSystem, t) -> Geometry:
+    """The :class:`Geometry` at time ``t`` [s] (a scalar), mode shapes evaluated directly."""
+    xi, on = axle_positions(system, t)
+    arg = xi[:, None] * wavenumbers(system.bridge, system.n_modes)[None, :]
+    return _assemble_geometry(system, t, xi, on, jnp.sin(arg), jnp.cos(arg))
+
+
+RECURRENCE_MAX_MODES = 64
+"""Up to this many modes, sin(iθ) and cos(iθ) come from the angle-addition recurrence
+(two transcendental calls per axle); beyond it, from direct evaluation."""
+
+
+def harmonics(theta, n_modes: int):
+    """``sin(iθ)``, ``cos(iθ)`` for ``i = 1 … n_modes``: each (m, n_modes) for ``theta`` (m,).
+
+    The angle-addition recurrence costs one sin and one cos per axle; its
+    rounding error grows like ``i·ε`` (below 1e-14 in float64 at 64 modes).
+    """
+    s1, c1 = jnp.sin(theta), jnp.cos(theta)
+    if n_modes > RECURRENCE_MAX_MODES:
+        i = jnp.arange(1, n_modes + 1, dtype=theta.dtype)[None, :]
+        return jnp.sin(theta[:, None] * i), jnp.cos(theta[:, None] * i)
+    S, C = [s1], [c1]
+    for _ in range(n_modes - 1):
+        S.append(S[-1] * c1 + C[-1] * s1)
+        C.append(C[-1] * c1 - S[-2] * s1)
+    return jnp.stack(S, axis=1), jnp.stack(C, axis=1)
+
+
+def step_geometry(system: CoupledSystem, dt):
+    """``at(t) -> (start, middle, end)``: the :class:`Geometry` at ``t``, ``t + dt/2`` and ``t + dt``.
+
+    The mode shapes at the step's start come from :func:`harmonics`; those at
+    the middle and end are exact rotations by the constant angles ``κ_i v h``,
+    computed once here, outside any time loop.
+    """
+    kappa = wavenumbers(system.bridge, system.n_modes)[None, :]
+    offsets = (0.5 * dt, dt)
+    rotations = [(jnp.cos(kappa * system.speed * h), jnp.sin(kappa * system.speed * h)) for h in offsets]
+
+    def at(t):
+        xi, on = axle_positions(system, t)
+        S, C = harmonics(jnp.pi * xi / system.bridge.L, system.n_modes)
+        t3 = t + jnp.stack([jnp.zeros_like(t), *offsets])
+        S3 = jnp.stack([S] + [S * ch + C * sh for ch, sh in rotations])
+        C3 = jnp.stack([C] + [C * ch - S * sh for ch, sh in rotations])
+        batched = jax.vmap(lambda tt, ss, cc: _assemble_geometry(system, tt, *axle_positions(system, tt), ss, cc))
+        g = batched(t3, S3, C3)
+        return tuple(jax.tree_util.tree_map(lambda a, i=i: a[i], g) for i in range(3))
+
+    return at
 
 
 class Kinematics(NamedTuple):
@@ -97,48 +234,36 @@ class Evaluation(NamedTuple):
     on_span: jnp.ndarray        # Ψ_j (m,)
 
 
-def _wheel_kinematics(system: CoupledSystem, x, t):
+def observe(system: CoupledSystem, x, geom: Geometry) -> Kinematics:
+    """The measured kinematics for state ``x`` at the instant of ``geom``."""
     r, rd, q, qd = split_state(system, x)
-    xi, on = axle_positions(system, t)
-    shapes = mode_shapes(system.bridge, system.n_modes, xi)          # each (m, n)
-    v = system.speed
-    z = on * (shapes.phi @ q)
-    zd = on * (shapes.phi @ qd + v * (shapes.dphi @ q))
-    convective = v * (2.0 * (shapes.dphi @ qd) + v * (shapes.ddphi @ q))   # z̈ − φ·q̈ (m,)
+    sh = geom.shapes
     T = system.body_map
-    kin = Kinematics(t=t, body_disp=r, body_vel=rd, point_disp=T @ r, point_vel=T @ rd,
-                     wheel_disp=z, wheel_vel=zd)
-    return kin, shapes, on, convective, (r, rd, q, qd)
+    return Kinematics(t=geom.t, body_disp=r, body_vel=rd, point_disp=matvec(T, r), point_vel=matvec(T, rd),
+                      wheel_disp=matvec(sh.phi, q),
+                      wheel_vel=matvec(sh.phi, qd) + system.speed * matvec(sh.dphi, q))
 
 
-def observe(system: CoupledSystem, x, t) -> Kinematics:
-    """The measured kinematics at time ``t`` [s] for state ``x``."""
-    return _wheel_kinematics(system, x, t)[0]
-
-
-def evaluate(system: CoupledSystem, x, t, force) -> Evaluation:
-    """The coupled equations of motion at time ``t`` with actuator forces ``force`` (m,) [N].
+def evaluate(system: CoupledSystem, x, geom: Geometry, force) -> Evaluation:
+    """The coupled equations of motion at the instant of ``geom`` with actuator forces ``force`` (m,) [N].
 
     ``force`` acts upward on the body and downward on the wheel (into the beam).
     """
-    kin, shapes, on, convective, (r, rd, q, qd) = _wheel_kinematics(system, x, t)
+    r, rd, q, qd = split_state(system, x)
+    kin = observe(system, x, geom)
+    sh, on = geom.shapes, geom.on_span
+    v = system.speed
+    convective = v * (2.0 * matvec(sh.dphi, qd) + v * matvec(sh.ddphi, q))   # z̈ − φ·q̈ (m,), 0 off span
     veh, modal = system.vehicle, system.modal
     susp = veh.k * (kin.point_disp - kin.wheel_disp) + veh.c * (kin.point_vel - kin.wheel_vel)
-    T = system.body_map
-    body_acc = (T.T @ (force - susp)) / system.body_mass
+    body_acc = rmatvec(system.body_map, force - susp) / system.body_mass
 
-    # Beam: (N I + Φ D Φᵀ) q̈ = rhs, with D = Ψ Mw and Φ = shapes.phi.T (n, m).
-    mw = on * veh.wheel_mass
+    # Beam: (N I + Φ D Φᵀ) q̈ = rhs, inverted with the precomputed Woodbury weights.
     load = on * (system.static_loads - susp + force + veh.wheel_mass * convective)
-    rhs = -modal.damping * qd - modal.stiffness * q - shapes.phi.T @ load
-    N = modal.mass
-    gram = shapes.phi @ shapes.phi.T                                   # (m, m)
-    m = gram.shape[0]
-    coupling = N * jnp.eye(m, dtype=gram.dtype) + mw[:, None] * gram
-    corr = jnp.linalg.solve(coupling, mw * (shapes.phi @ rhs))
-    qdd = (rhs - shapes.phi.T @ corr) / N
+    rhs = -modal.damping * qd - modal.stiffness * q - rmatvec(sh.phi, load)
+    qdd = (rhs - rmatvec(sh.phi, matvec(geom.woodbury, matvec(sh.phi, rhs)))) / modal.mass
 
-    wheel_acc = on * (shapes.phi @ qdd + convective)
+    wheel_acc = matvec(sh.phi, qdd) + convective
     contact = system.static_loads + veh.wheel_mass * wheel_acc - susp + force
     xdot = jnp.concatenate([rd, body_acc, qd, qdd])
     return Evaluation(xdot=xdot, kin=kin, body_acc=body_acc, wheel_acc=wheel_acc,
@@ -146,9 +271,11 @@ def evaluate(system: CoupledSystem, x, t, force) -> Evaluation:
 
 
 def vector_field(system: CoupledSystem):
-    """``f(x, t, force) -> ẋ`` for the integrator."""
+    """``f(x, (geom, force)) -> ẋ`` for the integrator: the stage input is the instant's
+    :class:`Geometry` and the actuator force held or lagging at that instant."""
 
-    def f(x, t, force):
-        return evaluate(system, x, t, force).xdot
+    def f(x, stage_input):
+        geom, force = stage_input
+        return evaluate(system, x, geom, force).xdot
 
     return f

@@ -21,7 +21,7 @@ import numpy as np
 from . import controllers as ctl
 from ._validate import check_int, check_positive, is_concrete
 from .bridge import deflection, natural_frequencies
-from .coupled import build_system, evaluate, observe, vector_field
+from .coupled import build_system, evaluate, observe, step_geometry, vector_field
 from .integrate import rk4
 from .params import Bridge, Vehicle
 
@@ -207,10 +207,16 @@ def _rollout(vehicle, bridge, controller, speed, dt, m_period, *, n_steps: int, 
     lagged = tau > 0
     safe_tau = jnp.where(lagged, tau, 1.0)
 
+    stage_offsets = jnp.stack([jnp.zeros((), dtype), 0.5 * dt, dt])
+    decay = jnp.where(lagged, jnp.exp(-stage_offsets / safe_tau), 0.0)
+    geometry_at = step_geometry(system, dt)
+    nb = system.n_body
+
     def body(carry, k):
         x, force0, demand, cstate = carry
         t = k.astype(dtype) * dt
-        kin = observe(system, x, t)
+        g0, g_mid, g_end = geometry_at(t)
+        kin = observe(system, x, g0)
         new_demand, new_cstate = controller.command(cstate, kin, ctx)
         new_demand = jnp.asarray(new_demand, dtype)
         if settings.force_limit is not None:
@@ -218,23 +224,21 @@ def _rollout(vehicle, bridge, controller, speed, dt, m_period, *, n_steps: int, 
         update = (k % m_period) == 0
         demand = jnp.where(update, new_demand, demand)
         cstate = jax.tree_util.tree_map(lambda new, old: jnp.where(update, new, old), new_cstate, cstate)
-
-        def force_at(h):
-            decay = jnp.where(lagged, jnp.exp(-h / safe_tau), 0.0)
-            return demand + (force0 - demand) * decay
-
-        f0 = force_at(0.0)
-        ev = evaluate(system, x, t, f0)
-        x_next = step_rk4(x, t, dt, force_at, k1=ev.xdot)
-        out = (t, ev.kin.body_disp, ev.kin.body_vel, ev.body_acc, ev.kin.point_disp, ev.kin.point_vel,
-               ev.kin.wheel_disp, ev.kin.wheel_vel, ev.on_span, ev.contact_force, f0, demand,
-               x[2 * system.n_body:2 * system.n_body + n_modes], x[2 * system.n_body + n_modes:])
-        return (x_next, force_at(dt), demand, cstate), out
+        # Actuator force at the stage offsets: U(h) = D + (U_k − D)·exp(−h/τ); U = D without lag.
+        f0, f_mid, f_end = (demand + (force0 - demand) * decay[i] for i in range(3))
+        ev = evaluate(system, x, g0, f0)
+        x_next = step_rk4(x, dt, ((g0, f0), (g_mid, f_mid), (g_end, f_end)), k1=ev.xdot)
+        # One packed record per step (a single write into the output buffer).
+        record = jnp.concatenate([x, ev.body_acc, ev.kin.point_disp, ev.kin.point_vel, ev.kin.wheel_disp,
+                                  ev.kin.wheel_vel, g0.on_span, ev.contact_force, f0, demand])
+        return (x_next, f_end, demand, cstate), record
 
     carry0 = (x0, zero_force, zero_force, controller.init(ctx))
-    _, out = jax.lax.scan(body, carry0, jnp.arange(n_steps), unroll=unroll)
-    (t, r, rd, rdd, b, bd, z, zd, on, contact, force, demand, q, qd) = out
-    nb = system.n_body
+    _, records = jax.lax.scan(body, carry0, jnp.arange(n_steps), unroll=unroll)
+    sizes = [nb, nb, n_modes, n_modes, nb] + [m] * 8
+    pieces = jnp.split(records, np.cumsum(sizes)[:-1].tolist(), axis=1)
+    r, rd, q, qd, rdd, b, bd, z, zd, on, contact, force, demand = pieces
+    t = jnp.arange(n_steps).astype(dtype) * dt
 
     def dof(a, i):
         return a[:, i] if nb > i else jnp.zeros_like(t)

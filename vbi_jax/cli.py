@@ -1,0 +1,148 @@
+"""The ``vbi-jax`` command line (km/h at this boundary only; SI inside).
+
+Commands:
+  simulate   one crossing: time histories (CSV), peaks (JSON), figure (PNG)
+  reproduce  the paper's figures and tables into results/paper/
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Sequence
+
+KMH = 1 / 3.6
+
+VEHICLE_CHOICES = ("bogie", "biggs", "force")
+BRIDGE_CHOICES = ("paper", "biggs")
+
+
+class CliError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line and exit 2, like every other bad input
+        self.print_usage(sys.stderr)
+        print(f"vbi-jax: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _add_controller_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("controller")
+    g.add_argument("--controller", choices=("passive", "pid", "smc", "skyhook"), default="passive")
+    g.add_argument("--kp", type=float, default=11989.0, help="PID proportional gain [N/m] (paper: 11989)")
+    g.add_argument("--ki", type=float, default=42264.0, help="PID integral gain [N/(m·s)] (paper: 42264)")
+    g.add_argument("--kd", type=float, default=20765.0, help="PID derivative gain [N·s/m] (paper: 20765)")
+    g.add_argument("--alpha", type=float, default=None, help="SMC sliding-surface slope [1/s] (default: the reproduction's 20)")
+    g.add_argument("--k-switch", type=float, default=None, help="SMC switching gain [N] (default: the reproduction's 85)")
+    g.add_argument("--boundary", default=None, help="SMC switching: sign (default), sat or tanh")
+    g.add_argument("--phi", type=float, default=None, help="SMC boundary-layer width [m/s] (default 1e-3)")
+    g.add_argument("--c-sky", type=float, default=5000.0, help="skyhook damping [N·s/m]")
+    g.add_argument("--force-limit", type=float, default=None, help="actuator saturation |U| <= U_max [N]")
+    g.add_argument("--tau", type=float, default=0.0, help="actuator first-order lag [s]")
+    g.add_argument("--period", type=float, default=None, help="control period [s], a multiple of dt")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="vbi-jax", description="Differentiable vehicle–bridge interaction simulator.")
+    parser.add_argument("--float32", action="store_true", help="compute in float32 (default float64)")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("simulate", help="one crossing: time histories (CSV), peaks (JSON), figure (PNG)")
+    s.add_argument("--vehicle", choices=VEHICLE_CHOICES, default="bogie",
+                   help="bogie: the paper's half car; biggs: Section 2.3 sprung mass; force: the bogie's "
+                        "static axle loads as moving forces")
+    s.add_argument("--bridge", choices=BRIDGE_CHOICES, default=None,
+                   help="paper: Table 1; biggs: Section 2.3 (default: matches the vehicle)")
+    s.add_argument("--speed-kmh", type=float, default=300.0, help="speed [km/h]")
+    s.add_argument("--modes", type=int, default=4, help="number of beam modes")
+    s.add_argument("--dt", type=float, default=1e-4, help="RK4 time step [s]")
+    s.add_argument("--duration", type=float, default=None, help="[s]; default: 1 s after the last axle leaves")
+    s.add_argument("--out", default="results/simulate", help="output directory")
+    _add_controller_args(s)
+
+    r = sub.add_parser("reproduce", help="the paper's figures and tables into results/paper/")
+    r.add_argument("--out", default="results/paper", help="output directory")
+    r.add_argument("--quick", action="store_true", help="reduced size (coarser step, fewer outputs) for tests")
+    return parser
+
+
+def controller_from_args(args):
+    import vbi_jax as vj
+
+    act = dict(force_limit=args.force_limit, tau=args.tau, period=args.period)
+    if args.controller == "passive":
+        return vj.Passive()
+    if args.controller == "pid":
+        return vj.PID(args.kp, args.ki, args.kd, **act)
+    if args.controller == "skyhook":
+        return vj.Skyhook(args.c_sky, **act)
+    smc = {key: value for key, value in (("alpha", args.alpha), ("k", args.k_switch), ("phi", args.phi))
+           if value is not None}
+    return vj.paper_smc(boundary=args.boundary or "sign", **smc, **act)
+
+
+def cmd_simulate(args) -> int:
+    import numpy as np
+
+    import vbi_jax as vj
+    from vbi_jax import io, plots
+
+    vehicle = {"bogie": vj.paper_bogie, "biggs": vj.biggs_vehicle,
+               "force": lambda: vj.moving_force(vj.paper_bogie().static_axle_loads(), (1.25, -1.25))}[args.vehicle]()
+    bridge_name = args.bridge or ("biggs" if args.vehicle == "biggs" else "paper")
+    bridge = {"paper": vj.paper_bridge, "biggs": vj.biggs_bridge}[bridge_name]()
+    controller = controller_from_args(args)
+    from vbi_jax._validate import check_positive
+    check_positive("--speed-kmh", args.speed_kmh)
+    speed = args.speed_kmh * KMH
+    # Validate everything (simulate raises before compiling) before touching the output directory.
+    out = io.ensure_dir(args.out)
+    traj = vj.simulate(vehicle, bridge, controller, speed=speed, dt=args.dt, duration=args.duration,
+                       n_modes=args.modes)
+    peaks = vj.summary(traj)
+    params = dict(vehicle=args.vehicle, bridge=bridge_name, controller=args.controller, speed_kmh=args.speed_kmh,
+                  speed=speed, n_modes=args.modes, dt=args.dt, duration=float(traj.t[-1] + args.dt))
+    m = vehicle.n_axles
+    header = (["t_s", "body_disp_m", "body_pitch_rad", "body_acc_m_s2", "midspan_m"]
+              + [f"wheel_disp_{j + 1}_m" for j in range(m)] + [f"contact_force_{j + 1}_N" for j in range(m)]
+              + [f"force_{j + 1}_N" for j in range(m)])
+    cols = np.column_stack([np.asarray(a) for a in (traj.t, traj.body_disp, traj.body_pitch, traj.body_acc,
+                                                     traj.midspan)]
+                           + [np.asarray(traj.wheel_disp), np.asarray(traj.contact_force), np.asarray(traj.force)])
+    io.write_csv(out / "time_history.csv", header, cols.tolist())
+    io.write_json(out / "peaks.json", {"peaks": peaks, "provenance": io.provenance(**params)})
+    fig = plots.response_figure({args.controller: traj},
+                                title=f"{args.vehicle} on {bridge_name} bridge at {args.speed_kmh:g} km/h")
+    io.save_figure(fig, out / "response.png")
+    print(f"max body displacement {peaks['max_body_disp'] * 1e3:.3f} mm at {peaks['t_max_body_disp']:.3f} s; "
+          f"max body acceleration {peaks['max_body_acc']:.4f} m/s² at {peaks['t_max_body_acc']:.3f} s; "
+          f"max midspan deflection {peaks['max_midspan'] * 1e3:.3f} mm at {peaks['t_max_midspan']:.3f} s")
+    print(f"wrote {out / 'time_history.csv'}, {out / 'peaks.json'}, {out / 'response.png'}")
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from vbi_jax.reproduce import reproduce
+
+    paths = reproduce(args.out, quick=args.quick)
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    import jax
+
+    jax.config.update("jax_enable_x64", not args.float32)
+    try:
+        return {"simulate": cmd_simulate, "reproduce": cmd_reproduce}[args.command](args)
+    except ValueError as exc:
+        print(f"vbi-jax: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

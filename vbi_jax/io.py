@@ -1,0 +1,108 @@
+"""Results files written atomically (temporary name, then rename), with provenance."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+
+def ensure_dir(path: str | os.PathLike) -> Path:
+    """Create ``path`` (and parents); a clear error if it cannot be written."""
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"output directory {str(p)!r} cannot be created: {exc.strerror}") from exc
+    if not os.access(p, os.W_OK):
+        raise ValueError(f"output directory {str(p)!r} is not writable")
+    return p
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` via a temporary file in the same directory and ``os.replace``."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
+    return write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_json(path: str | os.PathLike, obj: Any) -> Path:
+    return write_text_atomic(path, json.dumps(obj, indent=2, default=_jsonable) + "\n")
+
+
+def write_csv(path: str | os.PathLike, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    for row in rows:
+        w.writerow([_fmt(x) for x in row])
+    return write_text_atomic(path, buf.getvalue())
+
+
+def save_figure(fig, path: str | os.PathLike, dpi: int = 150) -> Path:
+    buf = io.BytesIO()
+    fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", dpi=dpi, bbox_inches="tight")
+    return write_bytes_atomic(path, buf.getvalue())
+
+
+def _fmt(x: Any) -> Any:
+    if isinstance(x, (float, np.floating)):
+        return repr(float(x))
+    return x
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, np.ndarray) or hasattr(x, "tolist"):
+        return np.asarray(x).tolist()
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def provenance(argv: Sequence[str] | None = None, **parameters: Any) -> dict[str, Any]:
+    """Package and jax versions, dtype, git commit (if any), command line and parameters."""
+    import jax
+
+    from . import __version__
+
+    commit = None
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+                                cwd=Path(__file__).resolve().parent).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return {
+        "vbi_jax": __version__,
+        "jax": jax.__version__,
+        "python": platform.python_version(),
+        "dtype": "float64" if jax.config.jax_enable_x64 else "float32",
+        "git_commit": commit,
+        "command": list(sys.argv if argv is None else argv),
+        "parameters": parameters,
+    }
