@@ -16,17 +16,18 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 
-from .bridge import ModalProperties, ModeShapes, modal_properties, wavenumbers
+from .bridge import ModalProperties, modal_properties, wavenumbers
+from ._pytree import pytree_dataclass, static_field
 from .params import Bridge, Vehicle
 
 
-class CoupledSystem(NamedTuple):
-    """Everything the right-hand side needs, precomputed once per rollout.
+@pytree_dataclass
+class CoupledSystem:
+    """Everything the right-hand side needs, precomputed once per rollout (a pytree).
 
-    Shapes: ``m`` axles, ``n_b`` body DOFs, ``n`` modes.
+    Shapes: ``m`` axles, ``n_b`` body DOFs, ``n`` modes (static).
     """
 
     vehicle: Vehicle
@@ -37,7 +38,7 @@ class CoupledSystem(NamedTuple):
     body_mass: jnp.ndarray      # (n_b,) [kg, kg·m²]
     static_loads: jnp.ndarray   # P_j (m,) [N]
     lead: jnp.ndarray           # a_j − a_1 (m,) [m]: axle j is at ξ_j = v t + lead_j
-    n_modes: int
+    n_modes: int = static_field(default=4)
 
     @property
     def n_body(self) -> int:
@@ -130,39 +131,38 @@ def axle_positions(system: CoupledSystem, t):
 class Geometry(NamedTuple):
     """Everything at one instant that depends on time and parameters but not on the state.
 
-    ``t`` [s]; ``position`` ξ_j and ``on_span`` Ψ_j (m,); ``shapes`` φ, φ', φ''
-    at the axles (m, n), zero off the span; ``woodbury`` W = (N I + D ΦᵀΦ)⁻¹ D
-    (m, m) with D = diag(Ψ Mw), so that the beam's mass matrix inverts as
-    ``M⁻¹ y = (y − Φ W Φᵀ y) / N``.
+    ``t`` [s]; ``on_span`` Ψ_j (m,); ``phi`` φ_i(ξ_j) and ``dphi`` φ_i'(ξ_j)
+    [1/m] at the axles (m, n), zero off the span (φ'' = −κ²φ is derived);
+    ``woodbury`` W = (N I + D ΦᵀΦ)⁻¹ D (m, m) with D = diag(Ψ Mw), so that the
+    beam's mass matrix inverts as ``M⁻¹ y = (y − Φ W Φᵀ y) / N``.
     """
 
     t: jnp.ndarray
-    position: jnp.ndarray
     on_span: jnp.ndarray
-    shapes: ModeShapes
+    phi: jnp.ndarray
+    dphi: jnp.ndarray
     woodbury: jnp.ndarray
 
 
-def _assemble_geometry(system: CoupledSystem, t, xi, on, sin_kx, cos_kx) -> Geometry:
+def _assemble_geometry(system: CoupledSystem, t, on, sin_kx, cos_kx) -> Geometry:
     """Geometry from ``sin(κ_i ξ_j)``, ``cos(κ_i ξ_j)`` (m, n)."""
     kappa = wavenumbers(system.bridge, system.n_modes)[None, :]
     mask = on[:, None]
     phi = mask * sin_kx
-    shapes = ModeShapes(phi, mask * kappa * cos_kx, -(kappa**2) * phi)
     m = phi.shape[0]
     mw = on * system.vehicle.wheel_mass
     gram = jnp.stack([matvec(phi, phi[j]) for j in range(m)], axis=1) if m <= UNROLL_CONTRACTION else phi @ phi.T
     N = system.modal.mass
     coupling = N * jnp.eye(m, dtype=gram.dtype) + mw[:, None] * gram
     woodbury = jnp.stack([small_solve(coupling, mw * e) for e in jnp.eye(m, dtype=gram.dtype)], axis=1)
-    return Geometry(t=t, position=xi, on_span=on, shapes=shapes, woodbury=woodbury)
+    return Geometry(t=t, on_span=on, phi=phi, dphi=mask * kappa * cos_kx, woodbury=woodbury)
 
 
 def geometry(system: CoupledSystem, t) -> Geometry:
     """The :class:`Geometry` at time ``t`` [s] (a scalar), mode shapes evaluated directly."""
     xi, on = axle_positions(system, t)
     arg = xi[:, None] * wavenumbers(system.bridge, system.n_modes)[None, :]
-    return _assemble_geometry(system, t, xi, on, jnp.sin(arg), jnp.cos(arg))
+    return _assemble_geometry(system, t, on, jnp.sin(arg), jnp.cos(arg))
 
 
 RECURRENCE_MAX_MODES = 64
@@ -187,28 +187,27 @@ def harmonics(theta, n_modes: int):
     return jnp.stack(S, axis=1), jnp.stack(C, axis=1)
 
 
-def step_geometry(system: CoupledSystem, dt):
-    """``at(t) -> (start, middle, end)``: the :class:`Geometry` at ``t``, ``t + dt/2`` and ``t + dt``.
+def geometry_fast(system: CoupledSystem, t) -> Geometry:
+    """:func:`geometry` with the mode shapes from :func:`harmonics` (two transcendental calls per axle).
 
-    The mode shapes at the step's start come from :func:`harmonics`; those at
-    the middle and end are exact rotations by the constant angles ``κ_i v h``,
-    computed once here, outside any time loop.
+    Written for a scalar ``t``; ``jax.vmap`` it over many instants.
     """
-    kappa = wavenumbers(system.bridge, system.n_modes)[None, :]
-    offsets = (0.5 * dt, dt)
-    rotations = [(jnp.cos(kappa * system.speed * h), jnp.sin(kappa * system.speed * h)) for h in offsets]
+    xi, on = axle_positions(system, t)
+    S, C = harmonics(jnp.pi * xi / system.bridge.L, system.n_modes)
+    return _assemble_geometry(system, t, on, S, C)
 
-    def at(t):
-        xi, on = axle_positions(system, t)
-        S, C = harmonics(jnp.pi * xi / system.bridge.L, system.n_modes)
-        t3 = t + jnp.stack([jnp.zeros_like(t), *offsets])
-        S3 = jnp.stack([S] + [S * ch + C * sh for ch, sh in rotations])
-        C3 = jnp.stack([C] + [C * ch - S * sh for ch, sh in rotations])
-        batched = jax.vmap(lambda tt, ss, cc: _assemble_geometry(system, tt, *axle_positions(system, tt), ss, cc))
-        g = batched(t3, S3, C3)
-        return tuple(jax.tree_util.tree_map(lambda a, i=i: a[i], g) for i in range(3))
 
-    return at
+def pack_geometry(geom: Geometry):
+    """One array (..., m, 2n + m + 1) holding ``phi | dphi | woodbury | on_span`` (``t`` is dropped)."""
+    return jnp.concatenate([geom.phi, geom.dphi, geom.woodbury, geom.on_span[..., None]], axis=-1)
+
+
+def unpack_geometry(packed, t, n_modes: int) -> Geometry:
+    """Inverse of :func:`pack_geometry` for one instant (m, 2n + m + 1), with its time ``t``."""
+    m = packed.shape[-2]
+    n = n_modes
+    return Geometry(t=t, on_span=packed[:, 2 * n + m], phi=packed[:, :n], dphi=packed[:, n:2 * n],
+                    woodbury=packed[:, 2 * n:2 * n + m])
 
 
 class Kinematics(NamedTuple):
@@ -237,11 +236,10 @@ class Evaluation(NamedTuple):
 def observe(system: CoupledSystem, x, geom: Geometry) -> Kinematics:
     """The measured kinematics for state ``x`` at the instant of ``geom``."""
     r, rd, q, qd = split_state(system, x)
-    sh = geom.shapes
     T = system.body_map
     return Kinematics(t=geom.t, body_disp=r, body_vel=rd, point_disp=matvec(T, r), point_vel=matvec(T, rd),
-                      wheel_disp=matvec(sh.phi, q),
-                      wheel_vel=matvec(sh.phi, qd) + system.speed * matvec(sh.dphi, q))
+                      wheel_disp=matvec(geom.phi, q),
+                      wheel_vel=matvec(geom.phi, qd) + system.speed * matvec(geom.dphi, q))
 
 
 def evaluate(system: CoupledSystem, x, geom: Geometry, force) -> Evaluation:
@@ -251,19 +249,21 @@ def evaluate(system: CoupledSystem, x, geom: Geometry, force) -> Evaluation:
     """
     r, rd, q, qd = split_state(system, x)
     kin = observe(system, x, geom)
-    sh, on = geom.shapes, geom.on_span
+    phi, on = geom.phi, geom.on_span
     v = system.speed
-    convective = v * (2.0 * matvec(sh.dphi, qd) + v * matvec(sh.ddphi, q))   # z̈ − φ·q̈ (m,), 0 off span
+    kappa2 = wavenumbers(system.bridge, system.n_modes) ** 2
+    # z̈ − φ·q̈ = 2v φ'·q̇ + v² φ''·q with φ'' = −κ² φ (m,), zero off the span.
+    convective = v * (2.0 * matvec(geom.dphi, qd) - v * matvec(phi, kappa2 * q))
     veh, modal = system.vehicle, system.modal
     susp = veh.k * (kin.point_disp - kin.wheel_disp) + veh.c * (kin.point_vel - kin.wheel_vel)
     body_acc = rmatvec(system.body_map, force - susp) / system.body_mass
 
     # Beam: (N I + Φ D Φᵀ) q̈ = rhs, inverted with the precomputed Woodbury weights.
     load = on * (system.static_loads - susp + force + veh.wheel_mass * convective)
-    rhs = -modal.damping * qd - modal.stiffness * q - rmatvec(sh.phi, load)
-    qdd = (rhs - rmatvec(sh.phi, matvec(geom.woodbury, matvec(sh.phi, rhs)))) / modal.mass
+    rhs = -modal.damping * qd - modal.stiffness * q - rmatvec(phi, load)
+    qdd = (rhs - rmatvec(phi, matvec(geom.woodbury, matvec(phi, rhs)))) / modal.mass
 
-    wheel_acc = matvec(sh.phi, qdd) + convective
+    wheel_acc = matvec(phi, qdd) + convective
     contact = system.static_loads + veh.wheel_mass * wheel_acc - susp + force
     xdot = jnp.concatenate([rd, body_acc, qd, qdd])
     return Evaluation(xdot=xdot, kin=kin, body_acc=body_acc, wheel_acc=wheel_acc,

@@ -21,7 +21,7 @@ import numpy as np
 from . import controllers as ctl
 from ._validate import check_int, check_positive, is_concrete
 from .bridge import deflection, natural_frequencies
-from .coupled import build_system, evaluate, observe, step_geometry, vector_field
+from .coupled import build_system, evaluate, geometry_fast, observe, pack_geometry, unpack_geometry, vector_field
 from .integrate import rk4
 from .params import Bridge, Vehicle
 
@@ -29,6 +29,9 @@ RK4_STABILITY_LIMIT = 2.78
 """ω·dt above which classical RK4 is unstable for an undamped oscillator (2√2 ≈ 2.83, with margin)."""
 
 MAX_MODES = 4096
+
+GEOMETRY_CHUNK_ELEMENTS = 1 << 22
+"""Bound on the precomputed per-step geometry held at once (elements; 32 MiB in float64)."""
 
 
 class Trajectory(NamedTuple):
@@ -209,13 +212,24 @@ def _rollout(vehicle, bridge, controller, speed, dt, m_period, *, n_steps: int, 
 
     stage_offsets = jnp.stack([jnp.zeros((), dtype), 0.5 * dt, dt])
     decay = jnp.where(lagged, jnp.exp(-stage_offsets / safe_tau), 0.0)
-    geometry_at = step_geometry(system, dt)
     nb = system.n_body
 
-    def body(carry, k):
+    # Time-only data (mode shapes at the axles, Woodbury weights) at the three stage instants of
+    # every step is computed outside the time loop, vectorised over a chunk of steps, one packed
+    # array per step; chunks bound its memory.  Its derivatives are then vectorised too.
+    def step_rows(ks):
+        t3 = ks.astype(dtype)[:, None] * dt + stage_offsets[None, :]
+        return pack_geometry(jax.vmap(jax.vmap(lambda tt: geometry_fast(system, tt)))(t3))
+
+    row_size = 3 * m * (2 * n_modes + m + 1)
+    chunk = max(1, min(n_steps, GEOMETRY_CHUNK_ELEMENTS // row_size))
+    n_chunks = -(-n_steps // chunk)
+
+    def body(carry, xs):
+        k, row = xs
         x, force0, demand, cstate = carry
         t = k.astype(dtype) * dt
-        g0, g_mid, g_end = geometry_at(t)
+        g0, g_mid, g_end = (unpack_geometry(row[i], t + stage_offsets[i], n_modes) for i in range(3))
         kin = observe(system, x, g0)
         new_demand, new_cstate = controller.command(cstate, kin, ctx)
         new_demand = jnp.asarray(new_demand, dtype)
@@ -226,19 +240,37 @@ def _rollout(vehicle, bridge, controller, speed, dt, m_period, *, n_steps: int, 
         cstate = jax.tree_util.tree_map(lambda new, old: jnp.where(update, new, old), new_cstate, cstate)
         # Actuator force at the stage offsets: U(h) = D + (U_k − D)·exp(−h/τ); U = D without lag.
         f0, f_mid, f_end = (demand + (force0 - demand) * decay[i] for i in range(3))
-        ev = evaluate(system, x, g0, f0)
-        x_next = step_rk4(x, dt, ((g0, f0), (g_mid, f_mid), (g_end, f_end)), k1=ev.xdot)
-        # One packed record per step (a single write into the output buffer).
-        record = jnp.concatenate([x, ev.body_acc, ev.kin.point_disp, ev.kin.point_vel, ev.kin.wheel_disp,
-                                  ev.kin.wheel_vel, g0.on_span, ev.contact_force, f0, demand])
-        return (x_next, f_end, demand, cstate), record
+        x_next = step_rk4(x, dt, ((g0, f0), (g_mid, f_mid), (g_end, f_end)))
+        # Record only the state and the forces (one small write per step); everything derived from
+        # them is evaluated after the loop, vectorised over all steps.
+        return (x_next, f_end, demand, cstate), jnp.concatenate([x, f0, demand])
+
+    # Rematerialise each step in the backward pass: reverse mode then stores only the carry per
+    # step instead of dozens of stacked intermediates (each a separate write and read per step).
+    step = jax.checkpoint(body, prevent_cse=False)
+
+    def run_chunk(carry, c):
+        ks = c * chunk + jnp.arange(chunk)
+        # The barrier keeps XLA from sinking the vectorised geometry back into the loop body.
+        rows = jax.lax.optimization_barrier(step_rows(ks))
+        return jax.lax.scan(step, carry, (ks, rows), unroll=unroll)
 
     carry0 = (x0, zero_force, zero_force, controller.init(ctx))
-    _, records = jax.lax.scan(body, carry0, jnp.arange(n_steps), unroll=unroll)
-    sizes = [nb, nb, n_modes, n_modes, nb] + [m] * 8
-    pieces = jnp.split(records, np.cumsum(sizes)[:-1].tolist(), axis=1)
-    r, rd, q, qd, rdd, b, bd, z, zd, on, contact, force, demand = pieces
+    if n_chunks == 1:
+        _, records = run_chunk(carry0, 0)
+    else:
+        _, records = jax.lax.scan(run_chunk, carry0, jnp.arange(n_chunks))
+        records = records.reshape((n_chunks * chunk, records.shape[-1]))
+    records = records[:n_steps]
+    ns = system.n_state
+    xs, force, demand = records[:, :ns], records[:, ns:ns + m], records[:, ns + m:]
     t = jnp.arange(n_steps).astype(dtype) * dt
+    geoms = jax.vmap(lambda tt: geometry_fast(system, tt))(t)
+    ev = jax.vmap(lambda x, g, f: evaluate(system, x, g, f))(xs, geoms, force)
+    r, rd = xs[:, :nb], xs[:, nb:2 * nb]
+    q, qd = xs[:, 2 * nb:2 * nb + n_modes], xs[:, 2 * nb + n_modes:]
+    rdd, b, bd, z, zd = ev.body_acc, ev.kin.point_disp, ev.kin.point_vel, ev.kin.wheel_disp, ev.kin.wheel_vel
+    on, contact = ev.on_span, ev.contact_force
 
     def dof(a, i):
         return a[:, i] if nb > i else jnp.zeros_like(t)
