@@ -50,3 +50,16 @@ def test_grad_wrt_speed_and_jit_vmap():
     g = jax.grad(lambda v: vj.rms(vj.simulate(vj.moving_force(1e5), vj.paper_bridge(), speed=v,
                                               duration=0.5).midspan, jnp.arange(5000) * 1e-4))(80.0)
     assert np.isfinite(float(g))
+
+
+def test_simulate_inside_jit_with_default_duration():
+    # Parameters closed over by an outer jit stay concrete: validation and the default duration work.
+    @jax.jit
+    def peak_acc(kp):
+        traj = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.PID(kp, 42264.0, 20765.0), speed=SPEED)
+        return jnp.max(jnp.abs(traj.body_acc)), traj.t.shape[0]
+
+    value, n = peak_acc(11989.0)
+    assert int(n) == 17500
+    direct = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speed=SPEED)
+    assert float(value) == pytest.approx(float(jnp.max(jnp.abs(direct.body_acc))), rel=1e-12)

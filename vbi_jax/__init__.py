@@ -3,7 +3,7 @@
 >>> import vbi_jax as vj
 >>> traj = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speed=300 / 3.6)
 >>> round(float(abs(traj.midspan).max()) * 1e3, 1)  # mm
-11.1
+11.2
 """
 
 from .bridge import (CriticalSpeeds, ModalProperties, ModeShapes, critical_speeds, deflection, modal_properties,

@@ -35,8 +35,8 @@ def _add_controller_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--kp", type=float, default=11989.0, help="PID proportional gain [N/m] (paper: 11989)")
     g.add_argument("--ki", type=float, default=42264.0, help="PID integral gain [N/(m·s)] (paper: 42264)")
     g.add_argument("--kd", type=float, default=20765.0, help="PID derivative gain [N·s/m] (paper: 20765)")
-    g.add_argument("--alpha", type=float, default=None, help="SMC sliding-surface slope [1/s] (default: the reproduction's 20)")
-    g.add_argument("--k-switch", type=float, default=None, help="SMC switching gain [N] (default: the reproduction's 85)")
+    g.add_argument("--alpha", type=float, default=None, help="SMC sliding-surface slope [1/s] (default: the reproduction's 40)")
+    g.add_argument("--k-switch", type=float, default=None, help="SMC switching gain [N] (default: the reproduction's 80)")
     g.add_argument("--boundary", default=None, help="SMC switching: sign (default), sat or tanh")
     g.add_argument("--phi", type=float, default=None, help="SMC boundary-layer width [m/s] (default 1e-3)")
     g.add_argument("--c-sky", type=float, default=5000.0, help="skyhook damping [N·s/m]")
@@ -65,7 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("reproduce", help="the paper's figures and tables into results/paper/")
     r.add_argument("--out", default="results/paper", help="output directory")
-    r.add_argument("--quick", action="store_true", help="reduced size (coarser step, fewer outputs) for tests")
+    r.add_argument("--quick", action="store_true", help="coarser step (dt = 4e-4 s): a fast smoke test")
+    r.add_argument("--search-smc", action="store_true",
+                   help="also run the SMC (alpha, k) grid search and describe it in the README")
     return parser
 
 
@@ -125,9 +127,10 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from vbi_jax.reproduce import reproduce
+    from vbi_jax.reproduce import reproduce, search_smc_gains
 
-    paths = reproduce(args.out, quick=args.quick)
+    search = search_smc_gains() if args.search_smc else None
+    paths = reproduce(args.out, quick=args.quick, search=search)
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 

@@ -152,7 +152,7 @@ def passive_point_acceleration(vehicle: Vehicle, kin: Kinematics):
 def input_matrix(vehicle: Vehicle):
     """``B = T M_b⁻¹ Tᵀ`` (n_axles, n_axles): ``ÿ = f_y + B U`` (MODEL.md's B for the bogie)."""
     T = vehicle.body_map()
-    return (T / vehicle.body_mass_diag()) @ T.T
+    return (T / vehicle.body_mass_diag()[None, :]) @ T.T
 
 
 @pytree_dataclass
@@ -194,8 +194,9 @@ class SMC:
     def init(self, ctx: ControlContext):
         return ()
 
-    def sliding_variable(self, kin: Kinematics):
-        """``s`` (n_axles,) [m/s]."""
+    def sliding_variable(self, kin):
+        """``s = α e + ė`` [m/s] from anything with ``point_disp`` and ``point_vel`` (a
+        :class:`~vbi_jax.Kinematics` (n_axles,) or a :class:`~vbi_jax.Trajectory` (T, n_axles))."""
         return -self.alpha * kin.point_disp - kin.point_vel
 
     def command(self, state, kin: Kinematics, ctx: ControlContext):
@@ -226,11 +227,11 @@ def actuator_settings(controller) -> ActuatorSettings:
 PAPER_PID_GAINS = (11989.0, 42264.0, 20765.0)
 """The paper's PID gains (Kp [N/m], Ki [N/(m·s)], Kd [N·s/m]), Section 2.4."""
 
-PAPER_SMC_GAINS = (20.0, 85.0)
+PAPER_SMC_GAINS = (40.0, 80.0)
 """(α [1/s], k [N]) for the paper's SMC with ``sign`` switching.  The paper does not print them;
-these were found by the grid search in :func:`vbi_jax.reproduce.search_smc_gains` (see
-``results/paper/README.md``): k sets the step-rate chattering and so the peak body acceleration
-(0.056 m/s² in the paper); α barely matters once the body slides on s = 0."""
+these were found by the grid search in :func:`vbi_jax.reproduce.search_smc_gains` (α in 5–40 1/s,
+k in 10–150 N; see ``results/paper/README.md``): k sets the step-rate chattering and so the peak
+body acceleration (0.056 m/s² in the paper); α barely matters once the body slides on s = 0."""
 
 
 def paper_pid(**actuator) -> PID:

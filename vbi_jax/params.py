@@ -149,7 +149,10 @@ class Vehicle:
 
     @property
     def spread(self):
-        """Distance from the front to the rear axle [m]."""
+        """Distance from the front to the rear axle [m] (a float when the offsets are concrete)."""
+        if is_concrete(self.axle_offsets):
+            a = np.asarray(self.axle_offsets, dtype=float)
+            return float(a[0] - a[-1])
         a = jnp.asarray(self.axle_offsets)
         return a[0] - a[-1]
 

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import controllers as ctl
-from ._validate import check_int, check_positive, is_concrete
+from ._validate import check_int, check_positive, check_real, is_concrete
 from .bridge import deflection, natural_frequencies
 from .coupled import build_system, evaluate, geometry_fast, observe, pack_geometry, unpack_geometry, vector_field
 from .integrate import rk4
@@ -79,15 +79,20 @@ def default_duration(vehicle: Vehicle, bridge: Bridge, speed) -> float:
 
 
 def stability_frequency(vehicle: Vehicle, bridge: Bridge, n_modes: int) -> float:
-    """An upper estimate of the fastest rate in the model [rad/s]: highest mode, body bounce/pitch, damping."""
-    rates = [float(natural_frequencies(bridge, n_modes)[-1])]
-    modal_c = float(bridge.c) / float(bridge.mu) + 2 * float(bridge.zeta) * rates[0]
-    rates.append(modal_c)
+    """An upper estimate of the fastest rate in the model [rad/s]: highest mode, body bounce/pitch, damping.
+
+    Computed with numpy on concrete parameters (it runs before, and outside, any trace).
+    """
+    L, EI, mu = float(bridge.L), float(bridge.E) * float(bridge.I), float(bridge.mu)
+    omega_n = (n_modes * np.pi / L) ** 2 * np.sqrt(EI / mu)
+    rates = [omega_n, float(bridge.c) / mu + 2 * float(bridge.zeta) * omega_n]
     if vehicle.body_dofs:
-        T = np.asarray(vehicle.body_map())
-        m = np.asarray(vehicle.body_mass_diag())
-        K = (T * np.asarray(vehicle.k)[:, None]).T @ T / np.sqrt(np.outer(m, m))
-        C = (T * np.asarray(vehicle.c)[:, None]).T @ T / np.sqrt(np.outer(m, m))
+        a = np.asarray(vehicle.axle_offsets, dtype=float)
+        T = np.stack([np.ones_like(a), a], axis=1)[:, :vehicle.body_dofs]
+        m = np.array([float(vehicle.body_mass), float(vehicle.body_inertia)])[:vehicle.body_dofs]
+        scale = np.sqrt(np.outer(m, m))
+        K = (T * np.asarray(vehicle.k, dtype=float)[:, None]).T @ T / scale
+        C = (T * np.asarray(vehicle.c, dtype=float)[:, None]).T @ T / scale
         rates.append(float(np.sqrt(np.max(np.linalg.eigvalsh(K)))))
         rates.append(float(np.max(np.linalg.eigvalsh(C))))
     return max(rates)
@@ -126,7 +131,7 @@ def check_controller(controller, vehicle: Vehicle) -> None:
 
 
 def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: float = 1e-4,
-             duration: float | None = None, n_modes: int = 4, dtype: Any = None,
+             duration: float | None = None, n_modes: int = 4, initial_body=None, dtype: Any = None,
              unroll: int = 1) -> Trajectory:
     """Run one crossing at constant ``speed`` [m/s].
 
@@ -138,6 +143,8 @@ def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: fl
       duration: simulated time [s]; ``None`` = until 1 s after the last axle
         leaves the span.  ``ceil(duration/dt)`` steps are taken.
       n_modes: number of beam modes (static: it sets shapes).
+      initial_body: optional ``(r0, ṙ0)``, each (body_dofs,): the body's initial displacement
+        [m, rad] and velocity from static equilibrium (default at rest); the beam starts at rest.
       dtype: cast every parameter to this floating dtype (e.g. ``jnp.float32``).
       unroll: ``lax.scan`` unroll factor (static; performance only).
 
@@ -173,18 +180,31 @@ def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: fl
         raise ValueError(f"duration must be at least one time step dt = {float(dt):g} s, got {float(duration):g} s")
     n_steps = max(1, round(ratio)) if abs(ratio - round(ratio)) < 1e-6 * max(1.0, ratio) else math.ceil(ratio)
     if is_concrete((vehicle, bridge, dt)):
+        # Under an outer jax.jit the parameters are tracers and this check is skipped; it ran (or runs)
+        # on the concrete values wherever simulate is called outside a transformation.
         w_max = stability_frequency(vehicle, bridge, n_modes)
         if w_max * float(dt) > RK4_STABILITY_LIMIT:
             raise ValueError(f"dt = {float(dt):g} s is above the RK4 stability limit {RK4_STABILITY_LIMIT}/ω_max = "
                              f"{RK4_STABILITY_LIMIT / w_max:.3g} s for this model (ω_max = {w_max:.4g} rad/s, "
                              f"n_modes = {n_modes}); use dt in (0, {RK4_STABILITY_LIMIT / w_max:.3g}]")
     m_period = _control_multiple(settings.period, dt)
+    nb = vehicle.body_dofs
+    if initial_body is None:
+        initial_body = (np.zeros(nb), np.zeros(nb))
+    else:
+        if len(initial_body) != 2:
+            raise ValueError("initial_body must be a pair (r0, rdot0) of arrays with one entry per body DOF")
+        for name, value in zip(("initial_body[0] (displacement)", "initial_body[1] (velocity)"), initial_body):
+            if is_concrete(value) and np.shape(value) != (nb,):
+                raise ValueError(f"{name} must have shape ({nb},) for body_dofs = {nb}, got {np.shape(value)}")
+            check_real(name, value)
 
     if dtype is not None:
         cast = partial(_cast_floats, dtype=jnp.dtype(dtype))
-        vehicle, bridge, controller, speed, dt = cast((vehicle, bridge, controller, speed, dt))
-    return _rollout(vehicle, bridge, controller, speed, dt, m_period, n_steps=n_steps, n_modes=n_modes,
-                    unroll=unroll)
+        vehicle, bridge, controller, speed, dt, initial_body = cast(
+            (vehicle, bridge, controller, speed, dt, initial_body))
+    return _rollout(vehicle, bridge, controller, speed, dt, m_period, tuple(initial_body), n_steps=n_steps,
+                    n_modes=n_modes, unroll=unroll)
 
 
 def _cast_floats(tree, dtype):
@@ -195,7 +215,8 @@ def _cast_floats(tree, dtype):
 
 
 @partial(jax.jit, static_argnames=("n_steps", "n_modes", "unroll"))
-def _rollout(vehicle, bridge, controller, speed, dt, m_period, *, n_steps: int, n_modes: int, unroll: int):
+def _rollout(vehicle, bridge, controller, speed, dt, m_period, initial_body, *, n_steps: int, n_modes: int,
+             unroll: int):
     dtype = jnp.result_type(speed, dt, bridge.L)
     speed = jnp.asarray(speed, dtype)
     dt = jnp.asarray(dt, dtype)
@@ -204,7 +225,8 @@ def _rollout(vehicle, bridge, controller, speed, dt, m_period, *, n_steps: int, 
     ctx = ctl.ControlContext(vehicle=vehicle, dt=dt * m_period)
     step_rk4 = rk4(vector_field(system))
     m = vehicle.n_axles
-    x0 = jnp.zeros((system.n_state,), dtype)
+    r0, rd0 = (jnp.asarray(a, dtype) for a in initial_body)
+    x0 = jnp.concatenate([r0, rd0, jnp.zeros((2 * n_modes,), dtype)])
     zero_force = jnp.zeros((m,), dtype)
     tau = jnp.asarray(settings.tau, dtype)
     lagged = tau > 0

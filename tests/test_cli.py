@@ -1,0 +1,55 @@
+"""The command line: files written, bad input as one line and exit status 2."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from vbi_jax.cli import main
+
+
+def test_simulate_writes_csv_json_png(tmp_path, capsys):
+    out = tmp_path / "sim"
+    rc = main(["simulate", "--vehicle", "bogie", "--speed-kmh", "300", "--modes", "4", "--dt", "2e-4",
+               "--duration", "1.0", "--controller", "pid", "--out", str(out)])
+    assert rc == 0
+    data = np.genfromtxt(out / "time_history.csv", delimiter=",", names=True)
+    assert data.shape == (5000,)
+    assert {"t_s", "body_disp_m", "body_acc_m_s2", "midspan_m", "force_1_N"} <= set(data.dtype.names)
+    peaks = json.loads((out / "peaks.json").read_text())
+    assert peaks["peaks"]["max_midspan"] == pytest.approx(np.max(np.abs(data["midspan_m"])), rel=1e-12)
+    assert peaks["provenance"]["parameters"]["speed_kmh"] == 300.0
+    assert (out / "response.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "max midspan deflection" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["simulate", "--speed-kmh", "-5"], "--speed-kmh"),
+    (["simulate", "--dt", "0"], "dt"),
+    (["simulate", "--modes", "0"], "n_modes"),
+    (["simulate", "--controller", "pid", "--kp", "-1"], "PID.kp"),
+    (["simulate", "--controller", "smc", "--boundary", "smooth"], "SMC.boundary"),
+    (["simulate", "--controller", "pid", "--period", "2.5e-4"], "period"),
+])
+def test_bad_input_is_one_line_exit_2(args, needle, tmp_path, capsys):
+    rc = main(args + ["--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert needle in err and "\n" not in err and "Traceback" not in err
+
+
+def test_unwritable_output_directory(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    rc = main(["simulate", "--duration", "0.1", "--out", str(blocker / "sub")])
+    assert rc == 2
+    assert "output directory" in capsys.readouterr().err
+
+
+def test_module_entry_point_and_argparse_errors():
+    r = subprocess.run([sys.executable, "-m", "vbi_jax", "simulate", "--vehicle", "tram"], capture_output=True,
+                       text=True)
+    assert r.returncode == 2
+    assert "invalid choice" in r.stderr and "Traceback" not in r.stderr
