@@ -3,7 +3,8 @@
 Prints compile time, µs per RK4 step, the same equations as a plain numpy RK4
 loop and as ``scipy.integrate.solve_ivp`` (RK45, rtol 1e-8), their ratios, and
 value_and_grad / forward for several ``lax.scan`` unroll factors.  Every ratio
-is measured within this run; figures are the median (min–max) of repeats.
+is measured within this run; figures are the median (min–max) of repeats, and
+ratios use the minima (the least disturbed run on a shared machine).
 
     python benchmarks/rollout.py [--repeats 5]
 """
@@ -87,7 +88,7 @@ def timed(fn, repeats):
         t0 = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t0)
-    return np.median(ts), min(ts), max(ts)
+    return float(np.median(ts)), min(ts), max(ts)
 
 
 def fmt(stat, scale=1.0, unit="s"):
@@ -110,32 +111,36 @@ def main():
                            unroll=unroll)
 
     results = {}
-    for unroll in (1, 2, 4, 8):
+    for unroll in (1, 2, 4):
         t0 = time.perf_counter()
         jax.block_until_ready(forward(unroll))
         compile_s = time.perf_counter() - t0
         fw = timed(lambda: jax.block_until_ready(forward(unroll)), args.repeats)
 
-        def loss(vehicle, bridge, controller):
+        def loss_all(vehicle, bridge, controller):
             tr = vj.simulate(vehicle, bridge, controller, speed=SPEED, dt=DT, duration=duration, n_modes=N_MODES,
                              unroll=unroll)
             return vj.rms(tr.body_acc, tr.t)
 
-        vg = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2)))
-        t0 = time.perf_counter()
-        jax.block_until_ready(vg(veh, br, vj.paper_pid()))
-        grad_compile = time.perf_counter() - t0
-        g = timed(lambda: jax.block_until_ready(vg(veh, br, vj.paper_pid())), args.repeats)
-        results[unroll] = (compile_s, fw, grad_compile, g)
-        print(f"unroll {unroll}: compile {compile_s:.2f} s; forward {fmt(fw, 1e6 / STEPS, 'µs/step')}; "
-              f"value_and_grad compile {grad_compile:.2f} s, {fmt(g, 1e6 / STEPS, 'µs/step')}, "
-              f"grad/forward {g[0] / fw[0]:.2f}×")
+        grads = {}
+        for label, fn, argnums in (("gains", loss_all, (2,)), ("all parameters", loss_all, (0, 1, 2))):
+            vg = jax.jit(jax.value_and_grad(fn, argnums=argnums))
+            t0 = time.perf_counter()
+            jax.block_until_ready(vg(veh, br, vj.paper_pid()))
+            gc = time.perf_counter() - t0
+            grads[label] = (gc, timed(lambda: jax.block_until_ready(vg(veh, br, vj.paper_pid())), args.repeats))
+        results[unroll] = (compile_s, fw, grads)
+        line = f"unroll {unroll}: compile {compile_s:.2f} s; forward {fmt(fw, 1e6 / STEPS, 'µs/step')}"
+        for label, (gc, g) in grads.items():
+            line += (f"; value_and_grad w.r.t. {label}: compile {gc:.1f} s, {fmt(g, 1e6 / STEPS, 'µs/step')}, "
+                     f"{g[1] / fw[1]:.2f}× forward")
+        print(line)
 
-    best = min(results, key=lambda u: results[u][1][0])
-    fw_best = results[best][1][0]
+    best = min(results, key=lambda u: results[u][1][1])
+    fw_best = results[best][1][1]
     rhs = numpy_rhs_factory()
     np_stat = timed(lambda: numpy_rk4(rhs, args.numpy_steps), max(1, args.repeats // 2))
-    np_per_step = np_stat[0] / args.numpy_steps
+    np_per_step = np_stat[1] / args.numpy_steps
     print(f"numpy RK4 loop: {np_per_step * 1e6:.1f} µs/step → {np_per_step / (fw_best / STEPS):.0f}× slower "
           f"than the JAX rollout (unroll {best})")
 
@@ -147,9 +152,11 @@ def main():
     sp_stat = timed(scipy_run, max(1, args.repeats // 2))
     sol = scipy_run()
     print(f"scipy solve_ivp RK45 rtol 1e-8: {fmt(sp_stat)} ({sol.nfev} RHS evaluations, passive) → "
-          f"{sp_stat[0] / fw_best:.0f}× slower than the JAX rollout")
-    g_best = min(results, key=lambda u: results[u][3][0] / results[u][1][0])
-    print(f"best value_and_grad / forward: {results[g_best][3][0] / results[g_best][1][0]:.2f}× (unroll {g_best})")
+          f"{sp_stat[1] / fw_best:.0f}× slower than the JAX rollout")
+    for label in ("gains", "all parameters"):
+        g_best = min(results, key=lambda u: results[u][2][label][1][1])
+        print(f"best value_and_grad w.r.t. {label}: {results[g_best][2][label][1][1] * 1e6 / STEPS:.2f} µs/step "
+              f"(unroll {g_best}), {results[g_best][2][label][1][1] / fw_best:.2f}× the best forward")
 
 
 if __name__ == "__main__":

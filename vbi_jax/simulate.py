@@ -132,7 +132,7 @@ def check_controller(controller, vehicle: Vehicle) -> None:
 
 def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: float = 1e-4,
              duration: float | None = None, n_modes: int = 4, initial_body=None, dtype: Any = None,
-             unroll: int = 1) -> Trajectory:
+             unroll: int = 2) -> Trajectory:
     """Run one crossing at constant ``speed`` [m/s].
 
     Args:
@@ -146,7 +146,8 @@ def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: fl
       initial_body: optional ``(r0, ṙ0)``, each (body_dofs,): the body's initial displacement
         [m, rad] and velocity from static equilibrium (default at rest); the beam starts at rest.
       dtype: cast every parameter to this floating dtype (e.g. ``jnp.float32``).
-      unroll: ``lax.scan`` unroll factor (static; performance only).
+      unroll: ``lax.scan`` unroll factor (static; performance only: 2 measured fastest on CPU for
+        both the forward pass and reverse mode, see ``benchmarks/rollout.py``).
 
     Returns:
       A :class:`Trajectory`.  Differentiable w.r.t. every numeric leaf of
