@@ -53,3 +53,18 @@ def test_module_entry_point_and_argparse_errors():
                        text=True)
     assert r.returncode == 2
     assert "invalid choice" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_sweep_command(tmp_path, capsys):
+    out = tmp_path / "sw"
+    rc = main(["sweep", "--controller", "passive", "--from-kmh", "200", "--to-kmh", "300", "--step-kmh", "50",
+               "--dt", "2e-4", "--groups", "1", "--out", str(out)])
+    assert rc == 0
+    data = np.genfromtxt(out / "sweep.csv", delimiter=",", names=True)
+    np.testing.assert_allclose(data["speed_kmh"], [200.0, 250.0, 300.0])
+    import vbi_jax as vj
+    one = vj.summary(vj.simulate(vj.paper_bogie(), vj.paper_bridge(), speed=250 / 3.6, dt=2e-4))
+    assert data["max_body_disp_m"][1] == pytest.approx(one["max_body_disp"], rel=1e-12)
+    assert (out / "sweep.png").exists() and json.loads((out / "sweep.json").read_text())["peaks"]
+    assert main(["sweep", "--from-kmh", "300", "--to-kmh", "200", "--out", str(out)]) == 2
+    assert "--to-kmh" in capsys.readouterr().err

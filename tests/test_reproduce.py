@@ -9,7 +9,8 @@ import pytest
 from vbi_jax.cli import main
 
 FILES = ["fig03_mode_shapes.png", "fig07_body_response.png", "fig08_midspan.png", "fig09_control_forces.png",
-         "table2.csv", "table3.csv", "summary.json", "README.md"]
+         "fig10_speed_body.png", "fig11_speed_midspan.png", "table2.csv", "table3.csv", "sweep.csv", "summary.json",
+         "README.md"]
 
 
 def test_reproduce_quick_writes_every_file(tmp_path):
@@ -17,7 +18,7 @@ def test_reproduce_quick_writes_every_file(tmp_path):
     assert main(["reproduce", "--quick", "--out", str(out)]) == 0
     for name in FILES:
         assert (out / name).stat().st_size > 0, name
-    for name in FILES[:4]:
+    for name in FILES[:6]:
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
     rows = list(csv.DictReader(open(out / "table2.csv")))
     assert [round(float(r["omega_rad_s"]), 2) for r in rows] == [3.68, 14.72, 33.11, 58.87, 91.98]
@@ -28,6 +29,8 @@ def test_reproduce_quick_writes_every_file(tmp_path):
     assert summary["summary"]["passive"]["max_midspan"] == pytest.approx(11.15e-3, rel=0.02)
     readme = (out / "README.md").read_text()
     assert "| max control force U₁ | ASS with PID | 332 N |" in readme
+    assert "| max body displacement, passive [m] | 0.015 | 133.2 |" in readme
+    assert len(list(csv.DictReader(open(out / "sweep.csv")))) == 15  # quick grid: 28.8–540 km/h in 36 km/h steps
     assert np.isfinite(summary["summary"]["smc"]["max_force"][0])
 
 

@@ -15,6 +15,7 @@ from .metrics import peak, rms, summary
 from .params import (Bridge, Vehicle, biggs_bridge, biggs_vehicle, half_car, moving_force, paper_bogie,
                      paper_bridge, sprung_mass)
 from .simulate import Trajectory, default_duration, simulate
+from .sweep import Batch, SweepResult, batch, sweep
 
 __version__ = "0.1.0"
 
@@ -23,5 +24,5 @@ __all__ = [
     "biggs_vehicle", "biggs_bridge", "natural_frequencies", "critical_speeds", "CriticalSpeeds", "mode_shapes",
     "ModeShapes", "modal_properties", "ModalProperties", "deflection", "Passive", "PID", "SMC", "Skyhook",
     "ControlContext", "paper_pid", "paper_smc", "Kinematics", "actuator_settings", "switching", "simulate", "Trajectory", "default_duration",
-    "peak", "rms", "summary",
+    "peak", "rms", "summary", "sweep", "SweepResult", "Batch", "batch",
 ]

@@ -2,6 +2,7 @@
 
 Commands:
   simulate   one crossing: time histories (CSV), peaks (JSON), figure (PNG)
+  sweep      peaks and RMS values against speed (CSV, JSON, PNG)
   reproduce  the paper's figures and tables into results/paper/
 """
 
@@ -63,6 +64,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="results/simulate", help="output directory")
     _add_controller_args(s)
 
+    w = sub.add_parser("sweep", help="peaks and RMS values against speed: CSV, JSON and a figure")
+    w.add_argument("--vehicle", choices=VEHICLE_CHOICES, default="bogie")
+    w.add_argument("--bridge", choices=BRIDGE_CHOICES, default=None)
+    w.add_argument("--from-kmh", type=float, default=28.8, help="first speed [km/h]")
+    w.add_argument("--to-kmh", type=float, default=540.0, help="last speed [km/h] (included)")
+    w.add_argument("--step-kmh", type=float, default=3.6, help="speed step [km/h]")
+    w.add_argument("--modes", type=int, default=4, help="number of beam modes")
+    w.add_argument("--dt", type=float, default=1e-4, help="RK4 time step [s], shared by every speed")
+    w.add_argument("--groups", type=int, default=4, help="step-count groups (one compilation each)")
+    w.add_argument("--batch-size", type=int, default=None, help="speeds per compiled chunk")
+    w.add_argument("--out", default="results/sweep", help="output directory")
+    _add_controller_args(w)
+
     r = sub.add_parser("reproduce", help="the paper's figures and tables into results/paper/")
     r.add_argument("--out", default="results/paper", help="output directory")
     r.add_argument("--quick", action="store_true", help="coarser step (dt = 4e-4 s): a fast smoke test")
@@ -86,16 +100,67 @@ def controller_from_args(args):
     return vj.paper_smc(boundary=args.boundary or "sign", **smc, **act)
 
 
+def model_from_args(args):
+    """(vehicle, bridge, bridge name) named on the command line."""
+    import vbi_jax as vj
+
+    vehicle = {"bogie": vj.paper_bogie, "biggs": vj.biggs_vehicle,
+               "force": lambda: vj.moving_force(vj.paper_bogie().static_axle_loads(), (1.25, -1.25))}[args.vehicle]()
+    bridge_name = args.bridge or ("biggs" if args.vehicle == "biggs" else "paper")
+    bridge = {"paper": vj.paper_bridge, "biggs": vj.biggs_bridge}[bridge_name]()
+    return vehicle, bridge, bridge_name
+
+
+def cmd_sweep(args) -> int:
+    import numpy as np
+
+    import vbi_jax as vj
+    from vbi_jax import io, plots
+    from vbi_jax._validate import check_positive
+
+    vehicle, bridge, bridge_name = model_from_args(args)
+    controller = controller_from_args(args)
+    for name in ("--from-kmh", "--to-kmh", "--step-kmh"):
+        check_positive(name, getattr(args, name[2:].replace("-", "_")))
+    if args.to_kmh < args.from_kmh:
+        raise ValueError(f"--to-kmh must be >= --from-kmh = {args.from_kmh:g}, got {args.to_kmh:g}")
+    kmh = np.arange(args.from_kmh, args.to_kmh + 1e-9 * args.to_kmh, args.step_kmh)
+    out = io.ensure_dir(args.out)
+    res = vj.sweep(vehicle, bridge, controller, kmh * KMH, dt=args.dt, n_modes=args.modes, groups=args.groups,
+                   batch_size=args.batch_size)
+    m = vehicle.n_axles
+    header = (["speed_kmh", "speed_m_s", "n_steps", "max_body_disp_m", "t_max_body_disp_s", "max_body_acc_m_s2",
+               "t_max_body_acc_s", "max_midspan_m", "t_max_midspan_s"]
+              + [f"max_force_{j + 1}_N" for j in range(m)] + ["rms_body_disp_m", "rms_body_acc_m_s2",
+                                                               "rms_window_start_s", "rms_window_end_s"])
+    rows = np.column_stack([kmh, res.speed, res.n_steps, res.max_body_disp, res.t_max_body_disp, res.max_body_acc,
+                            res.t_max_body_acc, res.max_midspan, res.t_max_midspan, res.max_force,
+                            res.rms_body_disp, res.rms_body_acc, res.rms_window])
+    io.write_csv(out / "sweep.csv", header, [[*r[:2], int(r[2]), *r[3:]] for r in rows.tolist()])
+    i = int(np.argmax(res.max_body_disp))
+    j = int(np.argmax(res.max_midspan))
+    peaks = dict(max_body_disp=float(res.max_body_disp[i]), at_kmh=float(kmh[i]),
+                 max_midspan=float(res.max_midspan[j]), midspan_at_kmh=float(kmh[j]))
+    io.write_json(out / "sweep.json", {"peaks": peaks, "provenance": io.provenance(
+        vehicle=args.vehicle, bridge=bridge_name, controller=args.controller, from_kmh=args.from_kmh,
+        to_kmh=args.to_kmh, step_kmh=args.step_kmh, n_modes=args.modes, dt=args.dt)})
+    cs = vj.critical_speeds(bridge, float(vehicle.spread) or 1.0, n_modes=5)
+    fig = plots.speed_figure({args.controller: res}, title=f"{args.vehicle} on {bridge_name} bridge",
+                             paper_kmh=np.asarray(cs.paper) * 3.6)
+    io.save_figure(fig, out / "sweep.png")
+    print(f"{len(kmh)} speeds: max body displacement {peaks['max_body_disp'] * 1e3:.3f} mm at {peaks['at_kmh']:g} "
+          f"km/h; max midspan {peaks['max_midspan'] * 1e3:.3f} mm at {peaks['midspan_at_kmh']:g} km/h")
+    print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.json'}, {out / 'sweep.png'}")
+    return 0
+
+
 def cmd_simulate(args) -> int:
     import numpy as np
 
     import vbi_jax as vj
     from vbi_jax import io, plots
 
-    vehicle = {"bogie": vj.paper_bogie, "biggs": vj.biggs_vehicle,
-               "force": lambda: vj.moving_force(vj.paper_bogie().static_axle_loads(), (1.25, -1.25))}[args.vehicle]()
-    bridge_name = args.bridge or ("biggs" if args.vehicle == "biggs" else "paper")
-    bridge = {"paper": vj.paper_bridge, "biggs": vj.biggs_bridge}[bridge_name]()
+    vehicle, bridge, bridge_name = model_from_args(args)
     controller = controller_from_args(args)
     from vbi_jax._validate import check_positive
     check_positive("--speed-kmh", args.speed_kmh)
@@ -141,7 +206,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     jax.config.update("jax_enable_x64", not args.float32)
     try:
-        return {"simulate": cmd_simulate, "reproduce": cmd_reproduce}[args.command](args)
+        return {"simulate": cmd_simulate, "sweep": cmd_sweep, "reproduce": cmd_reproduce}[args.command](args)
     except ValueError as exc:
         print(f"vbi-jax: error: {exc}", file=sys.stderr)
         return 2

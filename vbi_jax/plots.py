@@ -53,3 +53,38 @@ def response_figure(trajectories: dict, title: str | None = None):
         fig.align_ylabels(axes)
         fig.tight_layout()
     return fig
+
+
+def mark_speeds(ax, paper_kmh=(), resonance_kmh=(), xmax=None) -> None:
+    """Vertical lines: the paper's Table 2 critical speeds (dashed) and f·d/i resonance speeds (dotted)."""
+    for i, v in enumerate(paper_kmh):
+        if xmax is None or v <= xmax:
+            ax.axvline(v, color="#8c564b", ls="--", lw=0.8, label="Table 2 critical speed d·ωⱼ" if i == 0 else None)
+    for i, v in enumerate(resonance_kmh):
+        if xmax is None or v <= xmax:
+            ax.axvline(v, color="#7f7f7f", ls=":", lw=0.8, label="resonance fⱼ·d/i" if i == 0 else None)
+
+
+def speed_figure(results: dict, quantities=("max_body_disp", "max_body_acc", "max_midspan"), title=None,
+                 paper_kmh=(), resonance_kmh=()):
+    """Peak responses against speed [km/h] for several sweeps (name → SweepResult)."""
+    units = {"max_body_disp": ("max body displacement [mm]", 1e3), "max_body_acc": ("max body acceleration [m/s²]", 1.0),
+             "max_midspan": ("max midspan deflection [mm]", 1e3)}
+    with style():
+        fig, axes = plt.subplots(len(quantities), 1, figsize=(7.0, 2.5 * len(quantities) + 0.6), sharex=True,
+                                 squeeze=False)
+        axes = axes[:, 0]
+        xmax = max(float(np.max(r.speed)) * 3.6 for r in results.values())
+        for ax, q in zip(axes, quantities):
+            for name, r in results.items():
+                ax.plot(np.asarray(r.speed) * 3.6, units[q][1] * np.asarray(getattr(r, q)), color=colour(name),
+                        label=label(name), marker="." if len(r.speed) < 40 else None)
+            mark_speeds(ax, paper_kmh, resonance_kmh, xmax)
+            ax.set_ylabel(units[q][0])
+        axes[-1].set_xlabel("speed v [km/h]")
+        axes[0].legend(loc="upper right", ncols=2)
+        if title:
+            axes[0].set_title(title)
+        fig.align_ylabels(axes)
+        fig.tight_layout()
+    return fig

@@ -1,7 +1,8 @@
 """``vbi-jax reproduce``: the paper's Section 3 (v = 300 km/h, Table 1, 4 modes) into ``results/paper/``.
 
 Writes ``fig03_mode_shapes.png``, ``fig07_body_response.png``, ``fig08_midspan.png``,
-``fig09_control_forces.png``, ``table2.csv``, ``table3.csv``, ``summary.json`` and a
+``fig09_control_forces.png``, ``fig10_speed_body.png``, ``fig11_speed_midspan.png`` (the
+28.8–540 km/h sweep), ``table2.csv``, ``table3.csv``, ``sweep.csv``, ``summary.json`` and a
 ``README.md`` comparing every number the paper states with ours.
 """
 
@@ -20,6 +21,7 @@ from .controllers import PAPER_PID_GAINS, SMC, Passive, paper_pid, paper_smc
 from .metrics import peak, rms, summary
 from .params import paper_bogie, paper_bridge
 from .simulate import simulate
+from .sweep import sweep
 
 SPEED = 300 / 3.6
 """The paper's speed [m/s]."""
@@ -35,6 +37,12 @@ PAPER = {
                 rms_body_acc=0.00447),
 }
 """Every number of the paper's Section 3 and Table 3 (SI units)."""
+
+PAPER_SWEEP = dict(passive_disp=(0.015, 133.2), pid_disp=(0.0102, 111.4), passive_acc=(0.466, 295.2),
+                   midspan_kmh=(40.0, 149.0), low_speed_kmh=40.0)
+"""The paper's Figs. 10–11 as stated in its text: (peak [SI], speed [km/h])."""
+
+PAPER_SWEEP_KMH = (28.8, 540.0, 3.6)
 
 PAPER_TABLE2 = dict(omega=[3.68, 14.72, 33.11, 58.87, 91.98], hz=[0.59, 2.34, 5.27, 9.37, 14.64],
                     critical_kmh=[33.12, 132.48, 297.99, 529.83, 827.82])
@@ -85,6 +93,55 @@ def search_smc_gains(alphas=(5.0, 10.0, 20.0, 40.0), ks=tuple(np.linspace(10.0, 
     return dict(alpha=float(A[i]), k=float(K[i]), score=float(score[i]), max_body_acc=float(acc[i]),
                 max_force=float(force[i]), max_body_disp=float(disp[i]), grid_alpha=A.tolist(), grid_k=K.tolist(),
                 grid_score=score.tolist(), boundary=boundary)
+
+
+def run_speed_sweeps(dt: float = 1e-4, step_kmh: float = 3.6, groups: int = 4) -> dict[str, Any]:
+    """The paper's speed sweep (28.8–540 km/h) for the three cases."""
+    lo, hi, _ = PAPER_SWEEP_KMH
+    kmh = np.arange(lo, hi + 1e-9, step_kmh)
+    veh, br = paper_bogie(), paper_bridge()
+    return {name: sweep(veh, br, c, kmh / 3.6, dt=dt, groups=groups) for name, c in controllers().items()}
+
+
+def local_maxima(kmh, values, lo, hi):
+    """(value, speed) of the largest local maximum of ``values`` with ``lo <= speed <= hi``, or None."""
+    i = np.arange(1, len(values) - 1)
+    ok = (values[i] > values[i - 1]) & (values[i] >= values[i + 1]) & (kmh[i] >= lo) & (kmh[i] <= hi)
+    if not ok.any():
+        return None
+    j = i[ok][np.argmax(values[i][ok])]
+    return float(values[j]), float(kmh[j])
+
+
+def sweep_comparison(sweeps) -> list[dict]:
+    """Rows (quantity, paper value and speed, ours) for Figs. 10–11."""
+    kmh = np.asarray(sweeps["passive"].speed) * 3.6
+    rows = []
+
+    def add(q, paper, r):
+        rows.append(dict(quantity=q, paper_value=paper[0], paper_kmh=paper[1], ours_value=r[0], ours_kmh=r[1]))
+
+    p, pid = sweeps["passive"], sweeps["pid"]
+    i, j, a = int(np.argmax(p.max_body_disp)), int(np.argmax(pid.max_body_disp)), int(np.argmax(p.max_body_acc))
+    add("max body displacement, passive [m]", PAPER_SWEEP["passive_disp"], (float(p.max_body_disp[i]), kmh[i]))
+    add("max body displacement, PID [m]", PAPER_SWEEP["pid_disp"], (float(pid.max_body_disp[j]), kmh[j]))
+    add("max body acceleration, passive [m/s²]", PAPER_SWEEP["passive_acc"], (float(p.max_body_acc[a]), kmh[a]))
+    for name, res in (("passive", p), ("PID", pid)):
+        low = local_maxima(kmh, np.asarray(res.max_body_disp), 28.8, 80.0)
+        if low:
+            add(f"low-speed local peak of body displacement, {name} [m]", (float("nan"), 40.0), low)
+    for target, (lo, hi) in zip(PAPER_SWEEP["midspan_kmh"], ((28.8, 80.0), (100.0, 200.0))):
+        m = local_maxima(kmh, np.asarray(p.max_midspan), lo, hi)
+        if m:
+            add("local peak of midspan deflection, passive [m]", (float("nan"), target), m)
+    return rows
+
+
+def _fig_speed(sweeps, quantities, title, bridge, spread):
+    cs = critical_speeds(bridge, spread, n_modes=5, n_harmonics=2)
+    res = np.asarray(cs.resonance).ravel() * 3.6
+    return plots.speed_figure(sweeps, quantities=quantities, title=title, paper_kmh=np.asarray(cs.paper) * 3.6,
+                              resonance_kmh=res[res >= 28.8])
 
 
 def _rel(ours: float, paper: float) -> str:
@@ -155,7 +212,8 @@ def _fig_forces(trajs):
     return fig
 
 
-def _readme(ours: dict, table3_rows: list, smc_note: str, dt: float) -> str:
+def _readme(ours: dict, table3_rows: list, smc_note: str, dt: float, sweep_rows: list | None = None,
+            sweep_dt: float | None = None) -> str:
     P = PAPER
     mid_err = max(abs(ours[c]["max_midspan"] / P[c]["max_midspan"] - 1) for c in CASES) * 100
     body_err = max([abs(ours[c][q] / P[c][q] - 1) for c in ("passive", "pid") for q in ("max_body_disp", "max_body_acc")]
@@ -204,6 +262,17 @@ def _readme(ours: dict, table3_rows: list, smc_note: str, dt: float) -> str:
                      f"{r['rms_body_disp'] * 1e3:.3g} mm ({_rel(r['rms_body_disp'], p['rms_body_disp'])}) | "
                      f"{p['rms_body_acc']:.4g} m/s² | {r['rms_body_acc']:.4g} m/s² "
                      f"({_rel(r['rms_body_acc'], p['rms_body_acc'])}) |")
+    if sweep_rows:
+        lines += ["", "## Speed sweep (Figs. 10–11)", "",
+                  f"28.8–540 km/h in 3.6 km/h steps (`fig10_speed_body.png`, `fig11_speed_midspan.png`; dt = "
+                  f"{sweep_dt:g} s). The paper states peaks and speeds in its text; where it names only a speed, "
+                  "the value column is blank.", "",
+                  "| quantity | paper | at (km/h) | vbi-jax | at (km/h) | difference |", "|---|---|---|---|---|---|"]
+        for r in sweep_rows:
+            pv = "" if np.isnan(r["paper_value"]) else f"{r['paper_value']:.4g}"
+            diff = "" if np.isnan(r["paper_value"]) else _rel(r["ours_value"], r["paper_value"]) + ", "
+            lines.append(f"| {r['quantity']} | {pv} | {r['paper_kmh']:g} | {r['ours_value']:.4g} | "
+                         f"{r['ours_kmh']:.1f} | {diff}{r['ours_kmh'] - r['paper_kmh']:+.1f} km/h |")
     lines += [
         "", "## Where we differ and why", "",
         f"The bridge is reproduced to {mid_err:.1f} %: midspan peaks and their times match for all three cases, "
@@ -218,7 +287,8 @@ def _readme(ours: dict, table3_rows: list, smc_note: str, dt: float) -> str:
         "both of ours are given.", "",
         smc_note, "",
         "Files: `fig03_mode_shapes.png`, `fig07_body_response.png`, `fig08_midspan.png`, "
-        "`fig09_control_forces.png`, `table2.csv`, `table3.csv`, `summary.json` (all numbers with provenance).",
+        "`fig09_control_forces.png`, `fig10_speed_body.png`, `fig11_speed_midspan.png`, `table2.csv`, "
+        "`table3.csv`, `sweep.csv`, `summary.json` (all numbers with provenance).",
     ]
     return "\n".join(lines) + "\n"
 
@@ -240,7 +310,24 @@ def reproduce(out: str | Path = "results/paper", quick: bool = False, search: di
     paths.append(io.save_figure(_fig_body(trajs), out / "fig07_body_response.png"))
     paths.append(io.save_figure(_fig_midspan(trajs), out / "fig08_midspan.png"))
     paths.append(io.save_figure(_fig_forces(trajs), out / "fig09_control_forces.png"))
+    sweep_dt = 4e-4 if quick else 1e-4
+    sweeps = run_speed_sweeps(dt=sweep_dt, step_kmh=36.0 if quick else 3.6)
+    spread = float(veh.spread)
+    paths.append(io.save_figure(_fig_speed(sweeps, ("max_body_disp", "max_body_acc"),
+                                           "Effect of speed on the bogie body (paper Fig. 10)", br, spread),
+                                out / "fig10_speed_body.png"))
+    paths.append(io.save_figure(_fig_speed(sweeps, ("max_midspan",),
+                                           "Effect of speed on the midspan deflection (paper Fig. 11)", br, spread),
+                                out / "fig11_speed_midspan.png"))
     plots.plt.close("all")
+    kmh = np.asarray(sweeps["passive"].speed) * 3.6
+    sweep_header = ["speed_kmh"] + [f"{case}_{q}" for case in CASES for q in
+                                    ("max_body_disp_m", "max_body_acc_m_s2", "max_midspan_m", "max_force_1_N")]
+    sweep_cols = [kmh] + [np.asarray(a) for case in CASES for a in
+                          (sweeps[case].max_body_disp, sweeps[case].max_body_acc, sweeps[case].max_midspan,
+                           sweeps[case].max_force[:, 0])]
+    paths.append(io.write_csv(out / "sweep.csv", sweep_header, np.column_stack(sweep_cols).tolist()))
+    sweep_rows = sweep_comparison(sweeps)
 
     omega = np.asarray(natural_frequencies(br, 5))
     cs = critical_speeds(br, float(veh.spread), n_modes=5, n_harmonics=3)
@@ -285,9 +372,9 @@ def reproduce(out: str | Path = "results/paper", quick: bool = False, search: di
         "longer control `period` all move the response toward the paper's; they are studies, not the default.")
     io.write_json(out / "summary.json", {"summary": ours, "paper": PAPER, "table3": table3,
                                          "smc_gains": {"alpha": alpha, "k": k, "boundary": "sign"},
-                                         "smc_search": search,
+                                         "smc_search": search, "sweep_comparison": sweep_rows,
                                          "provenance": io.provenance(dt=dt, speed=SPEED, n_modes=4,
                                                                      pid_gains=PAPER_PID_GAINS)})
     paths.append(out / "summary.json")
-    paths.append(io.write_text_atomic(out / "README.md", _readme(ours, table3, smc_note, dt)))
+    paths.append(io.write_text_atomic(out / "README.md", _readme(ours, table3, smc_note, dt, sweep_rows, sweep_dt)))
     return paths

@@ -130,6 +130,71 @@ def check_controller(controller, vehicle: Vehicle) -> None:
                              f"the vehicle has {vehicle.n_axles} actuators")
 
 
+class RunPlan(NamedTuple):
+    """What validation settles before compiling: steps, control multiple, initial body state."""
+
+    n_steps: int
+    m_period: int
+    initial_body: tuple
+    duration: float
+
+
+def check_model(vehicle: Vehicle, bridge: Bridge, controller, dt, n_modes: int) -> int:
+    """Checks that do not depend on the speed; returns the control multiple ``m = period/dt``."""
+    if not isinstance(vehicle, Vehicle):
+        raise ValueError(f"vehicle must be a vbi_jax.Vehicle, got {type(vehicle).__name__}")
+    if not isinstance(bridge, Bridge):
+        raise ValueError(f"bridge must be a vbi_jax.Bridge, got {type(bridge).__name__}")
+    check_positive("dt", dt)
+    check_controller(controller, vehicle)
+    if is_concrete((vehicle, bridge, dt)):
+        # Under an outer jax.jit the parameters are tracers and this check is skipped; it ran (or runs)
+        # on the concrete values wherever simulate is called outside a transformation.
+        w_max = stability_frequency(vehicle, bridge, n_modes)
+        if w_max * float(dt) > RK4_STABILITY_LIMIT:
+            raise ValueError(f"dt = {float(dt):g} s is above the RK4 stability limit {RK4_STABILITY_LIMIT}/ω_max = "
+                             f"{RK4_STABILITY_LIMIT / w_max:.3g} s for this model (ω_max = {w_max:.4g} rad/s, "
+                             f"n_modes = {n_modes}); use dt in (0, {RK4_STABILITY_LIMIT / w_max:.3g}]")
+    return _control_multiple(ctl.actuator_settings(controller).period, dt)
+
+
+def steps_for(duration, dt) -> int:
+    """Number of steps for ``duration`` [s] at ``dt`` [s]: ``ceil(duration/dt)`` (exact ratios not rounded up)."""
+    check_positive("duration", duration)
+    if not is_concrete((duration, dt)):
+        raise ValueError("duration and dt must be concrete numbers: they set the number of steps")
+    ratio = float(duration) / float(dt)
+    if ratio < 1.0 - 1e-9:
+        raise ValueError(f"duration must be at least one time step dt = {float(dt):g} s, got {float(duration):g} s")
+    return max(1, round(ratio)) if abs(ratio - round(ratio)) < 1e-6 * max(1.0, ratio) else math.ceil(ratio)
+
+
+def check_initial_body(initial_body, vehicle: Vehicle) -> tuple:
+    nb = vehicle.body_dofs
+    if initial_body is None:
+        return (np.zeros(nb), np.zeros(nb))
+    if len(initial_body) != 2:
+        raise ValueError("initial_body must be a pair (r0, rdot0) of arrays with one entry per body DOF")
+    for name, value in zip(("initial_body[0] (displacement)", "initial_body[1] (velocity)"), initial_body):
+        if is_concrete(value) and np.shape(value) != (nb,):
+            raise ValueError(f"{name} must have shape ({nb},) for body_dofs = {nb}, got {np.shape(value)}")
+        check_real(name, value)
+    return tuple(initial_body)
+
+
+def plan_run(vehicle: Vehicle, bridge: Bridge, controller, *, speed, dt, duration, n_modes: int,
+             initial_body=None) -> RunPlan:
+    """Validate one run (raising ``ValueError`` by name) and settle its static choices."""
+    m_period = check_model(vehicle, bridge, controller, dt, n_modes)
+    check_positive("speed", speed)
+    if duration is None:
+        if not is_concrete((speed, bridge.L, vehicle.axle_offsets)):
+            raise ValueError("duration must be given when speed, bridge.L or the axle offsets are traced "
+                             "(under jax.grad/vmap); the default depends on them")
+        duration = default_duration(vehicle, bridge, speed)
+    return RunPlan(steps_for(duration, dt), m_period, check_initial_body(initial_body, vehicle), duration)
+
+
 def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: float = 1e-4,
              duration: float | None = None, n_modes: int = 4, initial_body=None, dtype: Any = None,
              unroll: int = 2) -> Trajectory:
@@ -158,54 +223,17 @@ def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: fl
         before anything is compiled.
     """
     controller = ctl.Passive() if controller is None else controller
-    if not isinstance(vehicle, Vehicle):
-        raise ValueError(f"vehicle must be a vbi_jax.Vehicle, got {type(vehicle).__name__}")
-    if not isinstance(bridge, Bridge):
-        raise ValueError(f"bridge must be a vbi_jax.Bridge, got {type(bridge).__name__}")
-    check_positive("speed", speed)
-    check_positive("dt", dt)
     n_modes = check_int("n_modes", n_modes, lower=1, upper=MAX_MODES)
     unroll = check_int("unroll", unroll, lower=1, upper=1024)
-    check_controller(controller, vehicle)
-    settings = ctl.actuator_settings(controller)
-    if duration is None:
-        if not is_concrete((speed, bridge.L, vehicle.axle_offsets)):
-            raise ValueError("duration must be given when speed, bridge.L or the axle offsets are traced "
-                             "(under jax.grad/vmap); the default depends on them")
-        duration = default_duration(vehicle, bridge, speed)
-    check_positive("duration", duration)
-    if not is_concrete((duration, dt)):
-        raise ValueError("duration and dt must be concrete numbers: they set the number of steps")
-    ratio = float(duration) / float(dt)
-    if ratio < 1.0 - 1e-9:
-        raise ValueError(f"duration must be at least one time step dt = {float(dt):g} s, got {float(duration):g} s")
-    n_steps = max(1, round(ratio)) if abs(ratio - round(ratio)) < 1e-6 * max(1.0, ratio) else math.ceil(ratio)
-    if is_concrete((vehicle, bridge, dt)):
-        # Under an outer jax.jit the parameters are tracers and this check is skipped; it ran (or runs)
-        # on the concrete values wherever simulate is called outside a transformation.
-        w_max = stability_frequency(vehicle, bridge, n_modes)
-        if w_max * float(dt) > RK4_STABILITY_LIMIT:
-            raise ValueError(f"dt = {float(dt):g} s is above the RK4 stability limit {RK4_STABILITY_LIMIT}/ω_max = "
-                             f"{RK4_STABILITY_LIMIT / w_max:.3g} s for this model (ω_max = {w_max:.4g} rad/s, "
-                             f"n_modes = {n_modes}); use dt in (0, {RK4_STABILITY_LIMIT / w_max:.3g}]")
-    m_period = _control_multiple(settings.period, dt)
-    nb = vehicle.body_dofs
-    if initial_body is None:
-        initial_body = (np.zeros(nb), np.zeros(nb))
-    else:
-        if len(initial_body) != 2:
-            raise ValueError("initial_body must be a pair (r0, rdot0) of arrays with one entry per body DOF")
-        for name, value in zip(("initial_body[0] (displacement)", "initial_body[1] (velocity)"), initial_body):
-            if is_concrete(value) and np.shape(value) != (nb,):
-                raise ValueError(f"{name} must have shape ({nb},) for body_dofs = {nb}, got {np.shape(value)}")
-            check_real(name, value)
-
+    plan = plan_run(vehicle, bridge, controller, speed=speed, dt=dt, duration=duration, n_modes=n_modes,
+                    initial_body=initial_body)
+    initial_body = plan.initial_body
     if dtype is not None:
         cast = partial(_cast_floats, dtype=jnp.dtype(dtype))
         vehicle, bridge, controller, speed, dt, initial_body = cast(
             (vehicle, bridge, controller, speed, dt, initial_body))
-    return _rollout(vehicle, bridge, controller, speed, dt, m_period, tuple(initial_body), n_steps=n_steps,
-                    n_modes=n_modes, unroll=unroll)
+    return _rollout(vehicle, bridge, controller, speed, dt, plan.m_period, tuple(initial_body),
+                    n_steps=plan.n_steps, n_modes=n_modes, unroll=unroll)
 
 
 def _cast_floats(tree, dtype):
@@ -215,9 +243,31 @@ def _cast_floats(tree, dtype):
     return jax.tree_util.tree_map(cast, tree)
 
 
-@partial(jax.jit, static_argnames=("n_steps", "n_modes", "unroll"))
-def _rollout(vehicle, bridge, controller, speed, dt, m_period, initial_body, *, n_steps: int, n_modes: int,
-             unroll: int):
+class RunMetrics(NamedTuple):
+    """Peaks and RMS values of one rollout, accumulated inside the loop (no histories kept).
+
+    ``max_*`` are of absolute values, ``t_max_*`` their first instants [s]; ``max_force`` and
+    ``t_max_force`` are (m,); ``rms_*`` over the samples in the window; ``window`` (2,) [s].
+    """
+
+    max_body_disp: jnp.ndarray
+    t_max_body_disp: jnp.ndarray
+    max_body_acc: jnp.ndarray
+    t_max_body_acc: jnp.ndarray
+    max_midspan: jnp.ndarray
+    t_max_midspan: jnp.ndarray
+    max_force: jnp.ndarray
+    t_max_force: jnp.ndarray
+    rms_body_disp: jnp.ndarray
+    rms_body_acc: jnp.ndarray
+    window: jnp.ndarray
+
+
+def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body, *, n_steps: int, n_modes: int,
+                  unroll: int, window=None, geometry_chunk: int | None = None):
+    """The rollout.  ``window is None``: returns the :class:`Trajectory`.  Otherwise ``window =
+    (t0, t1, n_valid)`` and it returns :class:`RunMetrics` over the samples ``k < n_valid`` with
+    ``t0 <= t_k <= t1``, accumulated chunk by chunk so that memory does not grow with ``n_steps``."""
     dtype = jnp.result_type(speed, dt, bridge.L)
     speed = jnp.asarray(speed, dtype)
     dt = jnp.asarray(dt, dtype)
@@ -236,6 +286,7 @@ def _rollout(vehicle, bridge, controller, speed, dt, m_period, initial_body, *, 
     stage_offsets = jnp.stack([jnp.zeros((), dtype), 0.5 * dt, dt])
     decay = jnp.where(lagged, jnp.exp(-stage_offsets / safe_tau), 0.0)
     nb = system.n_body
+    ns = system.n_state
 
     # Time-only data (mode shapes at the axles, Woodbury weights) at the three stage instants of
     # every step is computed outside the time loop, vectorised over a chunk of steps, one packed
@@ -245,7 +296,8 @@ def _rollout(vehicle, bridge, controller, speed, dt, m_period, initial_body, *, 
         return pack_geometry(jax.vmap(jax.vmap(lambda tt: geometry_fast(system, tt)))(t3))
 
     row_size = 3 * m * (2 * n_modes + m + 1)
-    chunk = max(1, min(n_steps, GEOMETRY_CHUNK_ELEMENTS // row_size))
+    chunk = geometry_chunk or max(1, min(n_steps, GEOMETRY_CHUNK_ELEMENTS // row_size))
+    chunk = min(chunk, n_steps)
     n_chunks = -(-n_steps // chunk)
 
     def body(carry, xs):
@@ -265,7 +317,7 @@ def _rollout(vehicle, bridge, controller, speed, dt, m_period, initial_body, *, 
         f0, f_mid, f_end = (demand + (force0 - demand) * decay[i] for i in range(3))
         x_next = step_rk4(x, dt, ((g0, f0), (g_mid, f_mid), (g_end, f_end)))
         # Record only the state and the forces (one small write per step); everything derived from
-        # them is evaluated after the loop, vectorised over all steps.
+        # them is evaluated after the loop, vectorised over the steps.
         return (x_next, f_end, demand, cstate), jnp.concatenate([x, f0, demand])
 
     # Rematerialise each step in the backward pass: reverse mode then stores only the carry per
@@ -278,18 +330,63 @@ def _rollout(vehicle, bridge, controller, speed, dt, m_period, initial_body, *, 
         rows = jax.lax.optimization_barrier(step_rows(ks))
         return jax.lax.scan(step, carry, (ks, rows), unroll=unroll)
 
+    def derived(records, ks):
+        """Per-sample outputs of a block of records (rows k = ks)."""
+        xs, force, demand = records[:, :ns], records[:, ns:ns + m], records[:, ns + m:]
+        t = ks.astype(dtype) * dt
+        geoms = jax.vmap(lambda tt: geometry_fast(system, tt))(t)
+        ev = jax.vmap(lambda x, g, f: evaluate(system, x, g, f))(xs, geoms, force)
+        q = xs[:, 2 * nb:2 * nb + n_modes]
+        midspan = deflection(bridge, q, jnp.asarray([bridge.L / 2], dtype))[:, 0]
+        return t, xs, force, demand, ev, midspan
+
     carry0 = (x0, zero_force, zero_force, controller.init(ctx))
+
+    if window is not None:
+        t0, t1, n_valid = window
+        big = jnp.asarray(-1.0, dtype)
+
+        def reduce_chunk(acc, c):
+            carry, stats = acc
+            ks = c * chunk + jnp.arange(chunk)
+            carry, records = run_chunk(carry, c)
+            t, xs, force, demand, ev, midspan = derived(records, ks)
+            valid = (ks < n_valid) & (t >= t0) & (t <= t1)
+            signals = (xs[:, 0] if nb else jnp.zeros_like(t), ev.body_acc[:, 0] if nb else jnp.zeros_like(t),
+                       midspan)
+            new = []
+            for (best, when), sig in zip(stats[:3], signals):
+                a = jnp.where(valid, jnp.abs(sig), big)
+                i = jnp.argmax(a)
+                better = a[i] > best
+                new.append((jnp.where(better, a[i], best), jnp.where(better, t[i], when)))
+            best_f, when_f = stats[3]
+            af = jnp.where(valid[:, None], jnp.abs(force), big)
+            i_f = jnp.argmax(af, axis=0)
+            cand = jnp.max(af, axis=0)
+            better = cand > best_f
+            new.append((jnp.where(better, cand, best_f), jnp.where(better, t[i_f], when_f)))
+            w = valid.astype(dtype)
+            sums = stats[4] + jnp.stack([jnp.sum(w * signals[0] ** 2), jnp.sum(w * signals[1] ** 2), jnp.sum(w)])
+            return (carry, tuple(new) + (sums,)), None
+
+        zero = jnp.zeros((), dtype)
+        stats0 = ((big, zero), (big, zero), (big, zero), (jnp.full((m,), big), jnp.zeros((m,), dtype)),
+                  jnp.zeros((3,), dtype))
+        (_, stats), _ = jax.lax.scan(reduce_chunk, (carry0, stats0), jnp.arange(n_chunks))
+        (md, tmd), (ma, tma), (mm, tmm), (mf, tmf), sums = stats
+        t_last = (jnp.asarray(n_valid, dtype) - 1) * dt
+        return RunMetrics(md, tmd, ma, tma, mm, tmm, mf, tmf, jnp.sqrt(sums[0] / sums[2]),
+                          jnp.sqrt(sums[1] / sums[2]),
+                          jnp.stack([jnp.maximum(t0, 0.0), jnp.minimum(t1, t_last)]))
+
     if n_chunks == 1:
         _, records = run_chunk(carry0, 0)
     else:
         _, records = jax.lax.scan(run_chunk, carry0, jnp.arange(n_chunks))
         records = records.reshape((n_chunks * chunk, records.shape[-1]))
     records = records[:n_steps]
-    ns = system.n_state
-    xs, force, demand = records[:, :ns], records[:, ns:ns + m], records[:, ns + m:]
-    t = jnp.arange(n_steps).astype(dtype) * dt
-    geoms = jax.vmap(lambda tt: geometry_fast(system, tt))(t)
-    ev = jax.vmap(lambda x, g, f: evaluate(system, x, g, f))(xs, geoms, force)
+    t, xs, force, demand, ev, midspan = derived(records, jnp.arange(n_steps))
     r, rd = xs[:, :nb], xs[:, nb:2 * nb]
     q, qd = xs[:, 2 * nb:2 * nb + n_modes], xs[:, 2 * nb + n_modes:]
     rdd, b, bd, z, zd = ev.body_acc, ev.kin.point_disp, ev.kin.point_vel, ev.kin.wheel_disp, ev.kin.wheel_vel
@@ -299,8 +396,10 @@ def _rollout(vehicle, bridge, controller, speed, dt, m_period, initial_body, *, 
         return a[:, i] if nb > i else jnp.zeros_like(t)
 
     xi = speed * t[:, None] + system.lead[None, :]
-    midspan = deflection(bridge, q, jnp.asarray([bridge.L / 2], dtype))[:, 0]
     return Trajectory(t=t, body_disp=dof(r, 0), body_pitch=dof(r, 1), body_vel=dof(rd, 0), body_acc=dof(rdd, 0),
                       body_pitch_acc=dof(rdd, 1), point_disp=b, point_vel=bd, wheel_disp=z, wheel_vel=zd,
                       axle_position=xi, on_span=on, contact_force=contact, force=force, demand=demand,
                       modal=q, modal_vel=qd, midspan=midspan, bridge=bridge)
+
+
+_rollout = jax.jit(_rollout_core, static_argnames=("n_steps", "n_modes", "unroll", "geometry_chunk"))

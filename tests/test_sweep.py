@@ -1,0 +1,126 @@
+"""Vmapped sweeps: equal to single simulations, chunk- and shard-invariant, and the paper's Figs. 10–11."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import vbi_jax as vj
+
+KMH = 1 / 3.6
+FIELDS = ["max_body_disp", "t_max_body_disp", "max_body_acc", "t_max_body_acc", "max_midspan", "t_max_midspan",
+          "rms_body_disp", "rms_body_acc"]
+
+
+def test_sweep_equals_single_simulations():
+    speeds = np.array([60.0, 150.0, 300.0, 450.0]) * KMH
+    res = vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speeds)
+    for i, v in enumerate(speeds):
+        s = vj.summary(vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speed=v))
+        for f in FIELDS:
+            assert getattr(res, f)[i] == pytest.approx(s[f], rel=1e-10), (f, v)
+        np.testing.assert_allclose(res.max_force[i], s["max_force"], rtol=1e-10)
+        np.testing.assert_allclose(res.rms_window[i], s["rms_window"], rtol=1e-12)
+    assert res.n_steps.tolist() == [int(round(((60 + 2.5) / v + 1) / 1e-4)) for v in speeds]
+
+
+def test_chunked_grouped_and_unchunked_sweeps_are_equal():
+    speeds = np.linspace(100, 400, 6) * KMH
+    a = vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speeds, duration=0.8)
+    b = vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speeds, duration=0.8, batch_size=4)
+    c = vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speeds[::-1], duration=0.8, groups=3)
+    for f in FIELDS + ["max_force"]:
+        np.testing.assert_allclose(getattr(b, f), getattr(a, f), rtol=1e-12)
+        np.testing.assert_allclose(getattr(c, f)[::-1], getattr(a, f), rtol=1e-12)
+
+
+def test_parameter_batches_and_histories():
+    base = vj.paper_bridge()
+    Es = base.E * np.array([0.8, 1.0, 1.2])
+    bridges = [vj.Bridge(L=base.L, E=E, I=base.I, mu=base.mu, c=base.c) for E in Es]
+    res = vj.sweep(vj.paper_bogie(), vj.batch(bridges), vj.paper_pid(), 300 * KMH, histories=True)
+    for i, br in enumerate(bridges):
+        tr = vj.simulate(vj.paper_bogie(), br, vj.paper_pid(), speed=300 * KMH)
+        assert res.max_midspan[i] == pytest.approx(float(np.max(np.abs(tr.midspan))), rel=1e-10)
+        np.testing.assert_allclose(res.histories.body_acc[i, :len(tr.t)], tr.body_acc, rtol=1e-10, atol=1e-14)
+    assert res.max_midspan[0] > res.max_midspan[2]  # a stiffer span deflects less
+    gains = vj.batch([vj.PID(kp, 42264.0, 20765.0) for kp in (6000.0, 11989.0, 24000.0)])
+    by_gain = vj.sweep(vj.paper_bogie(), vj.paper_bridge(), gains, 300 * KMH, window="crossing")
+    assert by_gain.rms_window[0, 1] == pytest.approx(62.5 / (300 * KMH))
+    assert np.all(np.diff(by_gain.max_body_disp) < 0)  # stiffer PID, less body motion
+
+
+def test_bad_sweep_input():
+    with pytest.raises(ValueError, match="speeds"):
+        vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), [])
+    with pytest.raises(ValueError, match="speeds"):
+        vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), [80.0, -1.0])
+    with pytest.raises(ValueError, match="batch length"):
+        vj.sweep(vj.paper_bogie(), vj.batch([vj.paper_bridge()] * 2), vj.Passive(), [80.0, 90.0, 100.0])
+    with pytest.raises(ValueError, match="batch_size"):
+        vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), [80.0], batch_size=0)
+    with pytest.raises(ValueError, match="window"):
+        vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), [80.0], window="all")
+
+
+SHARD_SCRIPT = textwrap.dedent("""
+    import json, jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np, vbi_jax as vj
+    assert jax.device_count() == 2, jax.devices()
+    speeds = np.linspace(150, 350, 5) / 3.6
+    args = (vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speeds)
+    a = vj.sweep(*args, duration=0.8)
+    b = vj.sweep(*args, duration=0.8, devices=jax.devices()[:1])
+    print(json.dumps({"sharded": a.max_body_acc.tolist(), "single": b.max_body_acc.tolist(),
+                      "mid_a": a.max_midspan.tolist(), "mid_b": b.max_midspan.tolist()}))
+""")
+
+
+def test_sharded_sweep_equals_unsharded():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    r = subprocess.run([sys.executable, "-c", SHARD_SCRIPT], capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    np.testing.assert_allclose(out["sharded"], out["single"], rtol=1e-12)
+    np.testing.assert_allclose(out["mid_a"], out["mid_b"], rtol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def paper_sweeps():
+    # The paper's grid, 28.8–540 km/h in 3.6 km/h steps (143 speeds).  dt = 2e-4 s halves the cost; at
+    # ω4·dt = 0.012 the RK4 error is ~1e-9 relative, far below these tolerances (checked at one speed).
+    speeds = np.arange(28.8, 540.0 + 1e-9, 3.6) * KMH
+    run = lambda c: vj.sweep(vj.paper_bogie(), vj.paper_bridge(), c, speeds, dt=2e-4, groups=4)  # noqa: E731
+    return speeds / KMH, run(vj.Passive()), run(vj.paper_pid())
+
+
+def _local_peak(kmh, values, lo, hi):
+    """The largest local maximum (above its left neighbour, not below its right one) in [lo, hi] km/h."""
+    i = np.arange(1, len(values) - 1)
+    is_max = (values[i] > values[i - 1]) & (values[i] >= values[i + 1]) & (kmh[i] >= lo) & (kmh[i] <= hi)
+    assert is_max.any(), f"no local maximum in [{lo}, {hi}] km/h"
+    j = i[is_max][np.argmax(values[i][is_max])]
+    return values[j], kmh[j]
+
+
+def test_paper_speed_sweep(paper_sweeps):
+    kmh, passive, pid = paper_sweeps
+    assert len(kmh) == 143
+    peak, at = passive.max_body_disp.max(), kmh[np.argmax(passive.max_body_disp)]
+    assert peak == pytest.approx(0.015, rel=0.10) and abs(at - 133.0) <= 12.0
+    peak, at = pid.max_body_disp.max(), kmh[np.argmax(pid.max_body_disp)]
+    assert peak == pytest.approx(0.0102, rel=0.15) and abs(at - 111.0) <= 8.0
+    for res in (passive, pid):  # a local maximum near 40 km/h
+        _, at = _local_peak(kmh, res.max_body_disp, 28.8, 80.0)
+        assert abs(at - 40.0) <= 10.0
+    _, at1 = _local_peak(kmh, passive.max_midspan, 28.8, 80.0)
+    _, at2 = _local_peak(kmh, passive.max_midspan, 100.0, 200.0)
+    assert abs(at1 - 40.0) <= 10.0 and abs(at2 - 149.0) <= 10.0
+    one = vj.summary(vj.simulate(vj.paper_bogie(), vj.paper_bridge(), speed=133.2 * KMH, dt=1e-4))
+    i = int(np.argmin(np.abs(kmh - 133.2)))
+    assert passive.max_body_disp[i] == pytest.approx(one["max_body_disp"], rel=1e-4)

@@ -1,0 +1,299 @@
+"""Sweeps: many rollouts in one vmapped batch — over speeds, or over batches of parameters.
+
+``sweep(vehicle, bridge, controller, speeds)`` runs one crossing per entry; any of
+``vehicle``, ``bridge``, ``controller`` may be a :class:`Batch` (the same pytree with a
+leading batch axis, built by :func:`batch`), and ``speeds`` a scalar or one speed per entry.
+
+**Time grid.** Different speeds need different durations (the crossing takes (L + d)/v).
+A batch uses *one dt for every entry, with masking*: each entry runs the batch's largest
+number of steps and its metrics are taken over its own first ``n_j`` samples, where ``n_j``
+is exactly what :func:`~vbi_jax.simulate` would use for it.  So every entry equals
+``simulate`` at that speed (same dt, same samples) to rounding, and has the single rollout's
+accuracy.  The alternative — a fixed number of steps per entry with ``dt_j = duration_j/N`` —
+costs the same per batch (every entry runs ``N`` steps either way, ``N`` set by the longest
+duration) but makes the fast entries' dt smaller than requested and breaks the equality
+with ``simulate(dt=...)``; ``benchmarks/sweep.py`` measures both.  Masking wastes the steps
+after an entry's own end; sorting the entries by length and grouping them (``groups``)
+recovers most of that for large sweeps at the price of one compilation per group.
+
+**Memory.** Entries are processed ``batch_size`` at a time (the same compiled function for
+every chunk of the batch) and each rollout keeps only running peaks and sums, its geometry
+and records being held one block of steps at a time; memory does not grow with the number
+of entries or steps.  ``histories=True`` keeps the full :class:`~vbi_jax.Trajectory` of
+every entry instead (memory ∝ entries × steps).
+
+**Devices.** With more than one JAX device the batch axis of each chunk is sharded over a
+1-D mesh (``NamedSharding``); results are identical.  On several hosts call
+``jax.distributed.initialize()`` first: ``jax.devices()`` then lists every host's devices.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from . import controllers as ctl
+from ._validate import check_int, check_positive, is_concrete
+from .simulate import MAX_MODES, RunMetrics, Trajectory, _rollout_core, default_duration, plan_run, steps_for
+
+SWEEP_MEMORY_ELEMENTS = 1 << 25
+"""Working-set bound for one chunk of a sweep (elements: 256 MiB in float64)."""
+
+DEFAULT_BATCH_SIZE = 256
+
+
+class Batch(NamedTuple):
+    """A parameter pytree whose every leaf has a leading batch axis of length ``size``."""
+
+    tree: Any
+    size: int
+
+    def __getitem__(self, i):
+        return jax.tree_util.tree_map(lambda a: a[i], self.tree)
+
+
+def batch(items) -> Batch:
+    """Stack validated parameter pytrees (vehicles, bridges or controllers) into a :class:`Batch`.
+
+    >>> import vbi_jax as vj
+    >>> b = vj.batch([vj.Bridge(L=60.0, E=E, I=0.174, mu=2e4) for E in (1.9e11, 2.07e11)])
+    >>> b.size
+    2
+    """
+    items = list(items)
+    if not items:
+        raise ValueError("batch needs at least one item, got an empty sequence")
+    structs = {jax.tree_util.tree_structure(x) for x in items}
+    if len(structs) > 1:
+        raise ValueError("batch items must have the same structure (type, static fields and None-ness)")
+    return Batch(jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x, dtype=float) for x in xs]), *items),
+                 len(items))
+
+
+class SweepResult(NamedTuple):
+    """Per-entry peaks and RMS values of a sweep; ``B`` entries, ``m`` actuators, SI units.
+
+    ``speed`` (B,) [m/s]; ``n_steps`` (B,) samples each entry covers; ``max_body_disp`` of
+    |r1| [m] and ``t_max_body_disp`` [s]; ``max_body_acc`` [m/s²], ``t_max_body_acc``;
+    ``max_midspan`` [m], ``t_max_midspan``; ``max_force``, ``t_max_force`` (B, m) [N, s];
+    ``rms_body_disp`` [m], ``rms_body_acc`` [m/s²] over ``rms_window`` (B, 2) [s] (the window the
+    peaks are taken over too); ``histories``: the batched :class:`~vbi_jax.Trajectory` if
+    requested (entries padded to the longest with steps past their own end), else ``None``.
+    """
+
+    speed: np.ndarray
+    n_steps: np.ndarray
+    max_body_disp: np.ndarray
+    t_max_body_disp: np.ndarray
+    max_body_acc: np.ndarray
+    t_max_body_acc: np.ndarray
+    max_midspan: np.ndarray
+    t_max_midspan: np.ndarray
+    max_force: np.ndarray
+    t_max_force: np.ndarray
+    rms_body_disp: np.ndarray
+    rms_body_acc: np.ndarray
+    rms_window: np.ndarray
+    histories: Trajectory | None = None
+
+
+class _Progress:
+    """A one-line progress bar on stderr, shown once a sweep has run for more than ``after`` seconds."""
+
+    def __init__(self, total: int, enabled: bool | None, after: float = 2.0):
+        self.total, self.enabled, self.after = total, enabled, after
+        self.start = time.perf_counter()
+        self.shown = False
+
+    def update(self, done: int) -> None:
+        elapsed = time.perf_counter() - self.start
+        if self.enabled is False or (self.enabled is None and elapsed < self.after) or self.total <= 0:
+            return
+        frac = done / self.total
+        bar = "#" * int(30 * frac)
+        eta = elapsed / frac - elapsed if frac > 0 else float("nan")
+        sys.stderr.write(f"\rsweep [{bar:<30}] {done}/{self.total} runs, {elapsed:.1f} s, eta {eta:.0f} s")
+        sys.stderr.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def _entries(vehicle, bridge, controller, speeds):
+    """Batch length and per-entry accessors; ``speeds`` broadcast against any :class:`Batch`."""
+    sizes = {x.size for x in (vehicle, bridge, controller) if isinstance(x, Batch)}
+    speeds = np.atleast_1d(np.asarray(speeds, dtype=float))
+    if speeds.ndim != 1 or speeds.size == 0:
+        raise ValueError(f"speeds must be a number or a non-empty 1-D array [m/s], got shape {speeds.shape}")
+    if speeds.size > 1:
+        sizes.add(speeds.size)
+    if len(sizes) > 1:
+        raise ValueError(f"batched inputs and speeds must share one batch length, got lengths {sorted(sizes)}")
+    n = sizes.pop() if sizes else 1
+    if speeds.size == 1:
+        speeds = np.full((n,), speeds[0])
+    return n, speeds
+
+
+def _item(x, i):
+    return x[i] if isinstance(x, Batch) else x
+
+
+def _stack_tree(x, idx):
+    """The inputs of the entries ``idx``: a batched pytree (B_chunk, ...) or the shared one."""
+    if isinstance(x, Batch):
+        return jax.tree_util.tree_map(lambda a: np.asarray(a)[idx], x.tree), 0
+    return x, None
+
+
+@partial(jax.jit, static_argnames=("axes", "n_steps", "n_modes", "unroll", "geometry_chunk", "with_histories"))
+def _run_chunk(vehicle, bridge, controller, speed, m_period, n_valid, window, dt, initial_body, *, axes,
+               n_steps, n_modes, unroll, geometry_chunk, with_histories):
+    def one(vehicle, bridge, controller, speed, m_period, n_valid, window):
+        t0, t1 = window
+        metrics = _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body, n_steps=n_steps,
+                                n_modes=n_modes, unroll=unroll, window=(t0, t1, n_valid),
+                                geometry_chunk=geometry_chunk)
+        if not with_histories:
+            return metrics, None
+        traj = _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body, n_steps=n_steps,
+                             n_modes=n_modes, unroll=unroll, geometry_chunk=geometry_chunk)
+        return metrics, traj
+
+    return jax.vmap(one, in_axes=axes + (0, 0, 0, 0))(vehicle, bridge, controller, speed, m_period, n_valid, window)
+
+
+def sweep(vehicle, bridge, controller=None, speeds=None, *, dt: float = 1e-4, duration: float | None = None,
+          n_modes: int = 4, window=None, batch_size: int | None = None, groups: int = 1, histories: bool = False,
+          progress: bool | None = None, devices=None, unroll: int = 2) -> SweepResult:
+    """One rollout per entry under ``jax.vmap``; see the module docstring for the time grid.
+
+    Args:
+      vehicle, bridge, controller: parameter pytrees, each optionally a :class:`Batch`.
+      speeds: [m/s], > 0: a number or one per entry.
+      dt: RK4 step [s] shared by every entry.
+      duration: [s] for every entry; ``None``: each entry's own default (1 s after its last axle
+        leaves its span), exactly as :func:`~vbi_jax.simulate`.
+      n_modes: beam modes (static).
+      window: where peaks and RMS values are taken: ``None`` (each entry's whole record, as
+        :func:`~vbi_jax.summary`), ``"crossing"`` (0 until the last axle leaves the span) or
+        ``(t0, t1)`` [s].
+      batch_size: entries per compiled chunk (default: all, up to 256).
+      groups: sort entries by length and split them into this many groups, each run with its own
+        number of steps (one compilation each); 1 = one group.
+      histories: also return every entry's full :class:`~vbi_jax.Trajectory`.
+      progress: ``True``/``False`` force the progress bar on/off; ``None`` shows it after 2 s.
+      devices: devices to shard the batch over (default ``jax.devices()``); one device = no sharding.
+
+    Returns:
+      A :class:`SweepResult` (numpy arrays, entries in input order).
+    """
+    controller = ctl.Passive() if controller is None else controller
+    if speeds is None:
+        raise ValueError("speeds must be given: a number or a 1-D array [m/s]")
+    n_modes = check_int("n_modes", n_modes, lower=1, upper=MAX_MODES)
+    unroll = check_int("unroll", unroll, lower=1, upper=1024)
+    groups = check_int("groups", groups, lower=1)
+    n, speeds = _entries(vehicle, bridge, controller, speeds)
+    check_positive("speeds", speeds)
+    if batch_size is None:
+        batch_size = min(n, DEFAULT_BATCH_SIZE)
+    batch_size = check_int("batch_size", batch_size, lower=1)
+    if window is not None and not (window == "crossing" or (len(window) == 2 and all(np.isfinite(window)))):
+        raise ValueError(f"window must be None, 'crossing' or (t0, t1) in seconds, got {window!r}")
+
+    # Validate every entry before compiling anything; model checks once per distinct model.
+    checked = {}
+    m_period = np.empty(n, dtype=np.int64)
+    n_valid = np.empty(n, dtype=np.int64)
+    windows = np.empty((n, 2))
+    for i in range(n):
+        v, b, c = _item(vehicle, i), _item(bridge, i), _item(controller, i)
+        key = tuple(id(x) if not isinstance(x, Batch) else (id(x), i) for x in (vehicle, bridge, controller))
+        if key not in checked:
+            checked[key] = plan_run(v, b, c, speed=speeds[i], dt=dt, duration=duration or 1.0,
+                                    n_modes=n_modes).m_period
+        m_period[i] = checked[key]
+        d = default_duration(v, b, speeds[i]) if duration is None else duration
+        n_valid[i] = steps_for(d, dt)
+        if window is None:
+            windows[i] = (0.0, np.inf)
+        elif window == "crossing":
+            windows[i] = (0.0, (float(b.L) + float(v.spread)) / speeds[i])
+        else:
+            windows[i] = window
+    initial_body = (np.zeros(_item(vehicle, 0).body_dofs), np.zeros(_item(vehicle, 0).body_dofs))
+
+    devices = list(jax.devices() if devices is None else devices)
+    mesh = Mesh(np.asarray(devices), ("batch",)) if len(devices) > 1 else None
+
+    order = np.argsort(n_valid, kind="stable")
+    group_ids = np.array_split(order, min(groups, n))
+    out: dict[str, list] = {}
+    hist = [] if histories else None
+    done = 0
+    progress_bar = _Progress(n, progress)
+    for gidx in group_ids:
+        n_steps = int(n_valid[gidx].max()) if not histories else int(n_valid.max())
+        b_size = min(batch_size, len(gidx))
+        if mesh is not None:
+            b_size = -(-b_size // len(devices)) * len(devices)
+        m = _item(vehicle, 0).n_axles
+        per_step = 3 * m * (2 * n_modes + m + 1) + 3 * (4 + 2 * n_modes + 4 * m) + 40
+        geometry_chunk = max(64, min(n_steps, SWEEP_MEMORY_ELEMENTS // (b_size * per_step)))
+        for start in range(0, len(gidx), b_size):
+            idx = gidx[start:start + b_size]
+            pad = np.concatenate([idx, np.repeat(idx[-1:], b_size - len(idx))])
+            (v_in, v_ax), (b_in, b_ax), (c_in, c_ax) = (_stack_tree(x, pad) for x in (vehicle, bridge, controller))
+            args = [v_in, b_in, c_in, speeds[pad], m_period[pad], n_valid[pad], windows[pad]]
+            if mesh is not None:
+                sharded = NamedSharding(mesh, PartitionSpec("batch"))
+                args = [jax.device_put(a, sharded) if ax == 0 else a
+                        for a, ax in zip(args, (v_ax, b_ax, c_ax, 0, 0, 0, 0))]
+            metrics, traj = _run_chunk(*args, dt, initial_body, axes=(v_ax, b_ax, c_ax), n_steps=n_steps,
+                                       n_modes=n_modes, unroll=unroll, geometry_chunk=geometry_chunk,
+                                       with_histories=histories)
+            keep = len(idx)
+            for name, value in metrics._asdict().items():
+                out.setdefault(name, []).append((idx, np.asarray(value)[:keep]))
+            if histories:
+                hist.append((idx, jax.tree_util.tree_map(lambda a: np.asarray(a)[:keep], traj)))
+            done += keep
+            progress_bar.update(done)
+    progress_bar.close()
+
+    def gather(name):
+        pieces = out[name]
+        first = pieces[0][1]
+        full = np.empty((n,) + first.shape[1:], first.dtype)
+        for idx, value in pieces:
+            full[idx] = value
+        return full
+
+    result = {name: gather(name) for name in RunMetrics._fields}
+    histories_out = None
+    if histories:
+        leaves0, treedef = jax.tree_util.tree_flatten(hist[0][1])
+        full = [np.empty((n,) + leaf.shape[1:], leaf.dtype) for leaf in leaves0]
+        for idx, tr in hist:
+            for f, leaf in zip(full, jax.tree_util.tree_leaves(tr)):
+                f[idx] = leaf
+        histories_out = jax.tree_util.tree_unflatten(treedef, full)
+    return SweepResult(speed=speeds, n_steps=n_valid, max_body_disp=result["max_body_disp"],
+                       t_max_body_disp=result["t_max_body_disp"], max_body_acc=result["max_body_acc"],
+                       t_max_body_acc=result["t_max_body_acc"], max_midspan=result["max_midspan"],
+                       t_max_midspan=result["t_max_midspan"], max_force=result["max_force"],
+                       t_max_force=result["t_max_force"], rms_body_disp=result["rms_body_disp"],
+                       rms_body_acc=result["rms_body_acc"], rms_window=result["window"],
+                       histories=histories_out)
