@@ -311,7 +311,7 @@ def reproduce(out: str | Path = "results/paper", quick: bool = False, search: di
     paths.append(io.save_figure(_fig_midspan(trajs), out / "fig08_midspan.png"))
     paths.append(io.save_figure(_fig_forces(trajs), out / "fig09_control_forces.png"))
     sweep_dt = 4e-4 if quick else 1e-4
-    sweeps = run_speed_sweeps(dt=sweep_dt, step_kmh=36.0 if quick else 3.6)
+    sweeps = run_speed_sweeps(dt=sweep_dt, step_kmh=36.0 if quick else 3.6, groups=1 if quick else 4)
     spread = float(veh.spread)
     paths.append(io.save_figure(_fig_speed(sweeps, ("max_body_disp", "max_body_acc"),
                                            "Effect of speed on the bogie body (paper Fig. 10)", br, spread),
