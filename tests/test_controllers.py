@@ -23,6 +23,7 @@ def test_pid_matches_paper(pid_run):
     s = vj.summary(pid_run)
     # MODEL.md: within ~14 % of the printed PID peaks (the paper's equations are misprinted); bridge 2 %.
     assert s["max_body_disp"] == pytest.approx(4.35e-3, rel=0.15)
+    assert s["t_max_body_disp"] == pytest.approx(0.68, abs=0.05)
     assert s["max_body_acc"] == pytest.approx(0.193, rel=0.15)
     assert s["max_force"][0] == pytest.approx(332.0, rel=0.15)
     assert s["t_max_force"][0] == pytest.approx(0.53, abs=0.05)

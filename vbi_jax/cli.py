@@ -181,8 +181,8 @@ def cmd_simulate(args) -> int:
                            + [np.asarray(traj.wheel_disp), np.asarray(traj.contact_force), np.asarray(traj.force)])
     io.write_csv(out / "time_history.csv", header, cols.tolist())
     io.write_json(out / "peaks.json", {"peaks": peaks, "provenance": io.provenance(**params)})
-    fig = plots.response_figure({args.controller: traj},
-                                title=f"{args.vehicle} on {bridge_name} bridge at {args.speed_kmh:g} km/h")
+    fig = plots.time_figure({args.controller: traj},
+                            title=f"{args.vehicle} on {bridge_name} bridge at {args.speed_kmh:g} km/h")
     io.save_figure(fig, out / "response.png")
     print(f"max body displacement {peaks['max_body_disp'] * 1e3:.3f} mm at {peaks['t_max_body_disp']:.3f} s; "
           f"max body acceleration {peaks['max_body_acc']:.4f} m/s² at {peaks['t_max_body_acc']:.3f} s; "

@@ -33,21 +33,34 @@ def label(name: str) -> str:
     return LABELS.get(name, name)
 
 
-def response_figure(trajectories: dict, title: str | None = None):
-    """Body displacement [mm], body acceleration [m/s²] and midspan deflection [mm] against time."""
+PANELS = {
+    "body_disp": ("body displacement r₁ [mm]", lambda tr: 1e3 * np.asarray(tr.body_disp)),
+    "body_acc": ("body acceleration r̈₁ [m/s²]", lambda tr: np.asarray(tr.body_acc)),
+    "midspan": ("midspan deflection w(L/2, t) [mm]", lambda tr: 1e3 * np.asarray(tr.midspan)),
+    "force_1": ("front actuator U₁ [N]", lambda tr: np.asarray(tr.force)[:, 0]),
+    "force_2": ("rear actuator U₂ [N]", lambda tr: np.asarray(tr.force)[:, 1]),
+}
+"""Time-history panels: name → (axis label with unit, values from a Trajectory)."""
+
+
+def time_figure(trajectories: dict, panels=("body_disp", "body_acc", "midspan"), title: str | None = None,
+                legend_loc: str = "best", thin=("smc",)):
+    """Stacked time histories (one panel per name in :data:`PANELS`) of several runs (name → Trajectory).
+
+    Runs named in ``thin`` (chattering controllers) are drawn with a thinner line.
+    """
     with style():
-        fig, axes = plt.subplots(3, 1, figsize=(7.0, 7.2), sharex=True)
+        fig, axes = plt.subplots(len(panels), 1, figsize=(7.0, 2.4 * len(panels) + 0.8), sharex=True,
+                                 squeeze=False)
+        axes = axes[:, 0]
         for name, tr in trajectories.items():
-            t = np.asarray(tr.t)
-            kw = dict(color=colour(name), label=label(name))
-            axes[0].plot(t, 1e3 * np.asarray(tr.body_disp), **kw)
-            axes[1].plot(t, np.asarray(tr.body_acc), **kw)
-            axes[2].plot(t, 1e3 * np.asarray(tr.midspan), **kw)
-        axes[0].set_ylabel("body displacement r₁ [mm]")
-        axes[1].set_ylabel("body acceleration r̈₁ [m/s²]")
-        axes[2].set_ylabel("midspan deflection [mm]")
-        axes[2].set_xlabel("time t [s]")
-        axes[0].legend(loc="best")
+            kw = dict(color=colour(name), label=label(name), lw=0.6 if name in thin else None)
+            for ax, panel in zip(axes, panels):
+                ax.plot(np.asarray(tr.t), PANELS[panel][1](tr), **kw)
+        for ax, panel in zip(axes, panels):
+            ax.set_ylabel(PANELS[panel][0])
+        axes[-1].set_xlabel("time t [s]")
+        axes[0].legend(loc=legend_loc)
         if title:
             axes[0].set_title(title)
         fig.align_ylabels(axes)

@@ -165,51 +165,18 @@ def _fig_mode_shapes(bridge, n: int = 5):
 
 
 def _fig_body(trajs):
-    with plots.style():
-        fig, axes = plots.plt.subplots(2, 1, figsize=(7.0, 5.6), sharex=True)
-        for name, tr in trajs.items():
-            kw = dict(color=plots.colour(name), label=plots.label(name))
-            axes[0].plot(np.asarray(tr.t), 1e3 * np.asarray(tr.body_disp), **kw)
-            axes[1].plot(np.asarray(tr.t), np.asarray(tr.body_acc), **kw)
-        axes[0].set_ylabel("body displacement r₁ [mm]")
-        axes[1].set_ylabel("body acceleration r̈₁ [m/s²]")
-        axes[1].set_xlabel("time t [s]")
-        axes[0].set_title("Bogie body response at 300 km/h (paper Fig. 7)")
-        axes[0].legend(loc="lower left")
-        fig.align_ylabels(axes)
-        fig.tight_layout()
-    return fig
+    return plots.time_figure(trajs, ("body_disp", "body_acc"), "Bogie body response at 300 km/h (paper Fig. 7)",
+                             legend_loc="lower left")
 
 
 def _fig_midspan(trajs):
-    with plots.style():
-        fig, ax = plots.plt.subplots(figsize=(7.0, 3.4))
-        for name, tr in trajs.items():
-            ax.plot(np.asarray(tr.t), 1e3 * np.asarray(tr.midspan), color=plots.colour(name), label=plots.label(name))
-        ax.set_xlabel("time t [s]")
-        ax.set_ylabel("midspan deflection w(L/2, t) [mm]")
-        ax.set_title("Bridge midspan deflection at 300 km/h (paper Fig. 8)")
-        ax.legend(loc="lower left")
-        fig.tight_layout()
-    return fig
+    return plots.time_figure(trajs, ("midspan",), "Bridge midspan deflection at 300 km/h (paper Fig. 8)",
+                             legend_loc="lower left")
 
 
 def _fig_forces(trajs):
-    with plots.style():
-        fig, axes = plots.plt.subplots(2, 1, figsize=(7.0, 5.2), sharex=True)
-        for name in ("pid", "smc"):
-            tr = trajs[name]
-            for j, ax in enumerate(axes):
-                ax.plot(np.asarray(tr.t), np.asarray(tr.force)[:, j], color=plots.colour(name),
-                        label=plots.label(name), lw=0.6 if name == "smc" else 1.3)
-        axes[0].set_ylabel("front actuator U₁ [N]")
-        axes[1].set_ylabel("rear actuator U₂ [N]")
-        axes[1].set_xlabel("time t [s]")
-        axes[0].set_title("Control forces at 300 km/h (paper Fig. 9)")
-        axes[0].legend(loc="lower left")
-        fig.align_ylabels(axes)
-        fig.tight_layout()
-    return fig
+    return plots.time_figure({name: trajs[name] for name in ("pid", "smc")}, ("force_1", "force_2"),
+                             "Control forces at 300 km/h (paper Fig. 9)", legend_loc="lower left")
 
 
 def _readme(ours: dict, table3_rows: list, smc_note: str, dt: float, sweep_rows: list | None = None,
