@@ -195,3 +195,11 @@ def test_period_must_be_a_whole_multiple_of_dt(monkeypatch):
         vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.PID(np.ones(3), 0.0, 0.0), speed=SPEED)
     with pytest.raises(ValueError, match="SMC needs one actuator per body DOF"):
         vj.simulate(vj.moving_force(1e5), vj.paper_bridge(), vj.paper_smc(), speed=SPEED)
+
+
+def test_gradient_through_a_controller_with_a_control_period():
+    # The period is a static setting, so the gains stay differentiable when it is set.
+    f = lambda kp: _rms_acc(vj.PID(kp, 42264.0, 20765.0, period=5e-4))  # noqa: E731
+    g = float(jax.grad(f)(11989.0))
+    h = 1e-4 * 11989.0
+    assert g == pytest.approx(float((f(11989.0 + h) - f(11989.0 - h)) / (2 * h)), rel=1e-6)

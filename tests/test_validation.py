@@ -91,3 +91,24 @@ def test_wrong_types_are_refused(no_compile):
         vj.simulate(vj.paper_bogie(), vj.paper_bogie(), speed=80.0)
     with pytest.raises(ValueError, match="controller"):
         vj.simulate(vj.paper_bogie(), vj.paper_bridge(), "pid", speed=80.0)
+
+
+def test_more_bad_shapes_and_windows():
+    with pytest.raises(ValueError, match="Vehicle.body_mass must be a scalar"):
+        bogie(body_mass=np.array([3040.0]))
+    with pytest.raises(ValueError, match="PID.tau must be a scalar"):
+        vj.paper_pid(tau=np.array([0.01, 0.02]))
+    with pytest.raises(ValueError, match="window"):
+        vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), [80.0], window=(1.0, 0.5))
+    with pytest.raises(ValueError, match="window"):
+        vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), [80.0], window=np.array([0.0, np.nan]))
+
+
+def test_mixed_float_dtypes_are_promoted():
+    import jax.numpy as jnp
+
+    bridge = vj.Bridge(L=jnp.float32(60.0), E=2.07e11, I=0.174, mu=2e4, c=1750.0)
+    tr = vj.simulate(vj.paper_bogie(), bridge, speed=80.0, duration=0.05)
+    ref = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), speed=80.0, duration=0.05)
+    assert tr.midspan.dtype == jnp.float64
+    np.testing.assert_allclose(tr.midspan, ref.midspan, rtol=1e-12, atol=1e-16)

@@ -12,9 +12,11 @@ Each has two pure methods, in the spirit of optax's ``(init, update)``:
 The actuator sitting behind every active controller is described by three
 fields every active controller has (see :class:`ActuatorSettings`):
 ``force_limit`` (saturation |U| ≤ U_max [N]), ``tau`` (first-order lag [s]) and
-``period`` (the control period [s], a whole multiple of the time step).  The
-simulator applies them uniformly; a controller only reads ``force_limit`` for
-anti-windup.  Defaults reproduce the paper: no limit, no lag, period = dt.
+``period`` (the control period [s], a whole multiple of the time step; a static
+field, since it sets an integer step count, so it is a setting rather than a
+differentiable parameter).  The simulator applies them uniformly; a controller
+only reads ``force_limit`` for anti-windup.  Defaults reproduce the paper: no
+limit, no lag, period = dt.
 """
 
 from __future__ import annotations
@@ -45,7 +47,12 @@ def _check_actuator(name: str, force_limit, tau, period) -> None:
     if force_limit is not None:
         check_positive(f"{name}.force_limit", force_limit)
     check_nonnegative(f"{name}.tau", tau)
+    if is_concrete(tau) and np.ndim(tau) != 0:
+        raise ValueError(f"{name}.tau must be a scalar time constant [s] (one lag for all actuators), "
+                         f"got shape {np.shape(tau)}")
     if period is not None:
+        if isinstance(period, bool) or not isinstance(period, (int, float, np.floating, np.integer)):
+            raise ValueError(f"{name}.period must be a number of seconds or None, got {period!r}")
         check_positive(f"{name}.period", period)
 
 
@@ -85,7 +92,7 @@ class PID:
     kd: Any
     force_limit: Any = None
     tau: Any = 0.0
-    period: Any = None
+    period: float | None = static_field(default=None)
 
     def __post_init__(self) -> None:
         for name in ("kp", "ki", "kd"):
@@ -113,7 +120,7 @@ class Skyhook:
     c_sky: Any
     force_limit: Any = None
     tau: Any = 0.0
-    period: Any = None
+    period: float | None = static_field(default=None)
 
     def __post_init__(self) -> None:
         _per_actuator("Skyhook.c_sky", self.c_sky)
@@ -179,7 +186,7 @@ class SMC:
     model: Vehicle | None = None
     force_limit: Any = None
     tau: Any = 0.0
-    period: Any = None
+    period: float | None = static_field(default=None)
     boundary: str = static_field(default="sign")
 
     def __post_init__(self) -> None:

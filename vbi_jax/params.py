@@ -117,6 +117,9 @@ class Vehicle:
         for name in ("k", "c", "wheel_mass", "axle_loads"):
             check_nonnegative(f"Vehicle.{name}", getattr(self, name))
         check_positive("Vehicle.gravity", self.gravity)
+        for name in ("body_mass", "body_inertia", "gravity"):
+            if is_concrete(getattr(self, name)) and np.ndim(getattr(self, name)) != 0:
+                raise ValueError(f"Vehicle.{name} must be a scalar, got shape {np.shape(getattr(self, name))}")
         check_nonnegative("Vehicle.body_mass", self.body_mass)
         check_nonnegative("Vehicle.body_inertia", self.body_inertia)
         if is_concrete(self.axle_offsets):

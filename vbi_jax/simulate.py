@@ -216,7 +216,8 @@ def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: fl
 
     Returns:
       A :class:`Trajectory`.  Differentiable w.r.t. every numeric leaf of
-      ``vehicle``, ``bridge``, ``controller``, and ``speed``/``dt``.
+      ``vehicle``, ``bridge``, ``controller`` and ``speed`` (``dt`` and ``duration`` set the
+      number of steps and must be concrete; pass ``duration`` when ``speed`` or ``bridge.L`` is traced).
 
     Raises:
       ValueError: bad input, naming the parameter and the accepted range,
@@ -237,6 +238,7 @@ def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: fl
 
 
 def _cast_floats(tree, dtype):
+    """Every floating (and, outside the rollout, integer-valued parameter) leaf of ``tree`` as ``dtype``."""
     def cast(leaf):
         arr = jnp.asarray(leaf)
         return arr.astype(dtype) if jnp.issubdtype(arr.dtype, jnp.floating) or jnp.issubdtype(arr.dtype, jnp.integer) else arr
@@ -268,9 +270,12 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
     """The rollout.  ``window is None``: returns the :class:`Trajectory`.  Otherwise ``window =
     (t0, t1, n_valid)`` and it returns :class:`RunMetrics` over the samples ``k < n_valid`` with
     ``t0 <= t_k <= t1``, accumulated chunk by chunk so that memory does not grow with ``n_steps``."""
-    dtype = jnp.result_type(speed, dt, bridge.L)
-    speed = jnp.asarray(speed, dtype)
-    dt = jnp.asarray(dt, dtype)
+    # One floating dtype for everything (a float32 leaf among float64 ones would break the scan carry).
+    floats = [x for x in jax.tree_util.tree_leaves((vehicle, bridge, controller, speed, dt, initial_body))
+              if jnp.issubdtype(jnp.result_type(x), jnp.floating)]
+    dtype = jnp.result_type(*floats)
+    vehicle, bridge, controller, speed, dt, initial_body = _cast_floats(
+        (vehicle, bridge, controller, speed, dt, initial_body), dtype)
     system = build_system(vehicle, bridge, speed, n_modes)
     settings = ctl.actuator_settings(controller)
     ctx = ctl.ControlContext(vehicle=vehicle, dt=dt * m_period)

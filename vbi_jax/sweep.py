@@ -210,8 +210,14 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, dt: float = 1e-4, du
     if batch_size is None:
         batch_size = min(n, DEFAULT_BATCH_SIZE)
     batch_size = check_int("batch_size", batch_size, lower=1)
-    if window is not None and not (window == "crossing" or (len(window) == 2 and all(np.isfinite(window)))):
-        raise ValueError(f"window must be None, 'crossing' or (t0, t1) in seconds, got {window!r}")
+    if window is not None and not isinstance(window, str):
+        try:
+            window = tuple(float(w) for w in window)
+        except (TypeError, ValueError):
+            window = ("invalid",)
+    if window is not None and window != "crossing" and not (
+            len(window) == 2 and all(np.isfinite(window)) and 0.0 <= window[0] <= window[1]):
+        raise ValueError(f"window must be None, 'crossing' or (t0, t1) with 0 <= t0 <= t1 [s], got {window!r}")
 
     # Validate every entry before compiling anything; model checks once per distinct model.
     checked = {}
@@ -236,6 +242,8 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, dt: float = 1e-4, du
     initial_body = (np.zeros(_item(vehicle, 0).body_dofs), np.zeros(_item(vehicle, 0).body_dofs))
 
     devices = list(jax.devices() if devices is None else devices)
+    if not devices:
+        raise ValueError("devices must name at least one JAX device")
     mesh = Mesh(np.asarray(devices), ("batch",)) if len(devices) > 1 else None
 
     order = np.argsort(n_valid, kind="stable")
@@ -261,6 +269,8 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, dt: float = 1e-4, du
                 sharded = NamedSharding(mesh, PartitionSpec("batch"))
                 args = [jax.device_put(a, sharded) if ax == 0 else a
                         for a, ax in zip(args, (v_ax, b_ax, c_ax, 0, 0, 0, 0))]
+            else:
+                args = jax.device_put(args, devices[0])
             metrics, traj = _run_chunk(*args, dt, initial_body, axes=(v_ax, b_ax, c_ax), n_steps=n_steps,
                                        n_modes=n_modes, unroll=unroll, geometry_chunk=geometry_chunk,
                                        with_histories=histories)
