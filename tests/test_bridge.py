@@ -58,3 +58,17 @@ def test_bridge_is_a_pytree_and_differentiable():
     g = jax.grad(lambda E: vj.natural_frequencies(vj.Bridge(L=60.0, E=E, I=0.174, mu=2e4), 1)[0])(2.07e11)
     omega1 = float(vj.natural_frequencies(vj.paper_bridge(), 1)[0])
     assert g == pytest.approx(omega1 / (2 * 2.07e11), rel=1e-12)
+
+
+@pytest.mark.parametrize("n_modes", [4, 64, 80])
+def test_fast_geometry_matches_direct_evaluation(n_modes):
+    # The rollout's mode shapes come from the angle-addition recurrence (direct sin/cos beyond 64 modes).
+    from vbi_jax.coupled import build_system, geometry, geometry_fast
+
+    system = build_system(vj.paper_bogie(), vj.paper_bridge(), 300 / 3.6, n_modes)
+    for t in (0.0, 0.0311, 0.37, 0.7195):
+        fast, direct = geometry_fast(system, t), geometry(system, t)
+        np.testing.assert_allclose(fast.phi, direct.phi, atol=1e-12)
+        np.testing.assert_allclose(fast.dphi, direct.dphi, atol=1e-12 * n_modes * np.pi / 60.0)
+        np.testing.assert_allclose(fast.woodbury, direct.woodbury, rtol=1e-10, atol=1e-18)
+        np.testing.assert_array_equal(fast.on_span, direct.on_span)

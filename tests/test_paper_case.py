@@ -1,6 +1,5 @@
 """The paper's passive case (v = 300 km/h, Table 1, 4 modes, dt = 1e-4) against MODEL.md's table."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

@@ -26,10 +26,8 @@ def reference(v, n, t_eval):
         x = v * t
         on = 0.0 <= x <= L
         phi = np.sin(kappa * x) if on else np.zeros(n)
-        dphi = kappa * np.cos(kappa * x) if on else np.zeros(n)
         z = phi @ q
-        zd = phi @ qd + v * (dphi @ q)
-        spring = KV * (y - z)
+        spring = KV * (y - z)  # undamped: the wheel velocity does not enter
         ydd = -spring / MV
         qdd = (-S * q - phi * (MV * G - spring)) / N
         return np.concatenate([[yd, ydd], qd, qdd])

@@ -214,9 +214,6 @@ class SMC:
         return u_eq + self.k * switching(self.boundary, s, self.phi), state
 
 
-CONTROLLERS = ("passive", "pid", "smc", "skyhook")
-
-
 class ActuatorSettings(NamedTuple):
     """The actuator behind a controller, read from its fields (``None`` where it has none)."""
 

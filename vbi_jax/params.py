@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._pytree import pytree_dataclass, static_field
-from ._validate import check_choice, check_int, check_nonnegative, check_positive, check_real, is_concrete
+from ._validate import check_int, check_nonnegative, check_positive, check_real, is_concrete
 
 STANDARD_GRAVITY = 9.81
 """m/s²; the default of :attr:`Vehicle.gravity`."""
@@ -268,12 +268,3 @@ def biggs_vehicle() -> Vehicle:
 def biggs_bridge() -> Bridge:
     """The paper's Section 2.3 verification beam: L 25 m, E 2.87 GPa, I 2.9 m⁴, μ 2303 kg/m, undamped."""
     return Bridge(L=25.0, E=2.87e9, I=2.9, mu=2303.0)
-
-
-VEHICLES = {"bogie": paper_bogie, "biggs": biggs_vehicle}
-"""Named vehicles for the command line."""
-
-
-def vehicle_by_name(name: str) -> Vehicle:
-    check_choice("vehicle", name, tuple(VEHICLES))
-    return VEHICLES[name]()

@@ -20,7 +20,7 @@ import numpy as np
 
 from . import controllers as ctl
 from ._validate import check_int, check_positive, check_real, is_concrete
-from .bridge import deflection, natural_frequencies
+from .bridge import deflection
 from .coupled import build_system, evaluate, geometry_fast, observe, pack_geometry, unpack_geometry, vector_field
 from .integrate import rk4
 from .params import Bridge, Vehicle
@@ -136,7 +136,6 @@ class RunPlan(NamedTuple):
     n_steps: int
     m_period: int
     initial_body: tuple
-    duration: float
 
 
 def check_model(vehicle: Vehicle, bridge: Bridge, controller, dt, n_modes: int) -> int:
@@ -192,7 +191,7 @@ def plan_run(vehicle: Vehicle, bridge: Bridge, controller, *, speed, dt, duratio
             raise ValueError("duration must be given when speed, bridge.L or the axle offsets are traced "
                              "(under jax.grad/vmap); the default depends on them")
         duration = default_duration(vehicle, bridge, speed)
-    return RunPlan(steps_for(duration, dt), m_period, check_initial_body(initial_body, vehicle), duration)
+    return RunPlan(steps_for(duration, dt), m_period, check_initial_body(initial_body, vehicle))
 
 
 def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: float = 1e-4,

@@ -29,20 +29,18 @@ every entry instead (memory ∝ entries × steps).
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from functools import partial
 from typing import Any, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import controllers as ctl
-from ._validate import check_int, check_positive, is_concrete
-from .simulate import MAX_MODES, RunMetrics, Trajectory, _rollout_core, default_duration, plan_run, steps_for
+from ._validate import check_int, check_positive
+from .simulate import MAX_MODES, RunMetrics, Trajectory, _rollout_core, check_model, default_duration, steps_for
 
 SWEEP_MEMORY_ELEMENTS = 1 << 25
 """Working-set bound for one chunk of a sweep (elements: 256 MiB in float64)."""
@@ -228,8 +226,7 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, dt: float = 1e-4, du
         v, b, c = _item(vehicle, i), _item(bridge, i), _item(controller, i)
         key = tuple(id(x) if not isinstance(x, Batch) else (id(x), i) for x in (vehicle, bridge, controller))
         if key not in checked:
-            checked[key] = plan_run(v, b, c, speed=speeds[i], dt=dt, duration=duration or 1.0,
-                                    n_modes=n_modes).m_period
+            checked[key] = check_model(v, b, c, dt, n_modes)
         m_period[i] = checked[key]
         d = default_duration(v, b, speeds[i]) if duration is None else duration
         n_valid[i] = steps_for(d, dt)
