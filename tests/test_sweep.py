@@ -48,6 +48,9 @@ def test_parameter_batches_and_histories():
         assert res.max_midspan[i] == pytest.approx(float(np.max(np.abs(tr.midspan))), rel=1e-10)
         np.testing.assert_allclose(res.histories.body_acc[i, :len(tr.t)], tr.body_acc, rtol=1e-10, atol=1e-14)
     assert res.max_midspan[0] > res.max_midspan[2]  # a stiffer span deflects less
+    plain = vj.sweep(vj.paper_bogie(), vj.batch(bridges), vj.paper_pid(), 300 * KMH)  # in-loop metrics
+    for f in FIELDS + ["max_force", "t_max_force", "rms_window"]:
+        np.testing.assert_allclose(getattr(res, f), getattr(plain, f), rtol=1e-12, err_msg=f)
     gains = vj.batch([vj.PID(kp, 42264.0, 20765.0) for kp in (6000.0, 11989.0, 24000.0)])
     by_gain = vj.sweep(vj.paper_bogie(), vj.paper_bridge(), gains, 300 * KMH, window="crossing")
     assert by_gain.rms_window[0, 1] == pytest.approx(62.5 / (300 * KMH))

@@ -35,11 +35,13 @@ from functools import partial
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import controllers as ctl
 from ._validate import check_int, check_positive
+from .metrics import peak, rms
 from .simulate import MAX_MODES, RunMetrics, Trajectory, _rollout_core, check_model, default_duration, steps_for
 
 SWEEP_MEMORY_ELEMENTS = 1 << 25
@@ -155,19 +157,28 @@ def _stack_tree(x, idx):
     return x, None
 
 
+def _metrics_of(traj: Trajectory, t0, t1, n_valid, dt) -> RunMetrics:
+    """:class:`RunMetrics` of a full trajectory over ``k < n_valid`` and ``t0 <= t <= t1`` (as the in-loop reducer)."""
+    t_last = (n_valid - 1).astype(traj.t.dtype) * jnp.asarray(dt, traj.t.dtype)  # t_k = k·dt, as in the rollout
+    w = (jnp.maximum(t0, 0.0), jnp.minimum(t1, t_last))
+    values = [peak(getattr(traj, name), traj.t, w) for name in ("body_disp", "body_acc", "midspan", "force")]
+    return RunMetrics(*values[0], *values[1], *values[2], *values[3], rms(traj.body_disp, traj.t, w),
+                      rms(traj.body_acc, traj.t, w), jnp.stack(w))
+
+
 @partial(jax.jit, static_argnames=("axes", "n_steps", "n_modes", "unroll", "geometry_chunk", "with_histories"))
 def _run_chunk(vehicle, bridge, controller, speed, m_period, n_valid, window, dt, initial_body, *, axes,
                n_steps, n_modes, unroll, geometry_chunk, with_histories):
     def one(vehicle, bridge, controller, speed, m_period, n_valid, window):
         t0, t1 = window
-        metrics = _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body, n_steps=n_steps,
-                                n_modes=n_modes, unroll=unroll, window=(t0, t1, n_valid),
-                                geometry_chunk=geometry_chunk)
         if not with_histories:
+            metrics = _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body, n_steps=n_steps,
+                                    n_modes=n_modes, unroll=unroll, window=(t0, t1, n_valid),
+                                    geometry_chunk=geometry_chunk)
             return metrics, None
         traj = _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body, n_steps=n_steps,
                              n_modes=n_modes, unroll=unroll, geometry_chunk=geometry_chunk)
-        return metrics, traj
+        return _metrics_of(traj, t0, t1, n_valid, dt), traj
 
     return jax.vmap(one, in_axes=axes + (0, 0, 0, 0))(vehicle, bridge, controller, speed, m_period, n_valid, window)
 
