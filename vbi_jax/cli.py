@@ -78,9 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("reproduce", help="the paper's figures and tables into results/paper/")
     r.add_argument("--out", default="results/paper", help="output directory")
-    r.add_argument("--quick", action="store_true", help="coarser step (dt = 4e-4 s): a fast smoke test")
-    r.add_argument("--search-smc", action="store_true",
-                   help="also run the SMC (alpha, k) grid search and describe it in the README")
+    r.add_argument("--quick", action="store_true",
+                   help="smoke test: dt = 4e-4 s, 15 sweep speeds, no SMC gain search")
     return parser
 
 
@@ -193,7 +192,7 @@ def cmd_simulate(args) -> int:
 def cmd_reproduce(args) -> int:
     from vbi_jax.reproduce import reproduce, search_smc_gains
 
-    search = search_smc_gains() if args.search_smc else None
+    search = None if args.quick else search_smc_gains()
     paths = reproduce(args.out, quick=args.quick, search=search)
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
