@@ -11,18 +11,17 @@ from typing import Any
 import jax.numpy as jnp
 
 
-def _mask(t, window):
+def _mask(t, window, mask=None):
     t = jnp.asarray(t)
-    if window is None:
-        return jnp.ones_like(t, dtype=bool)
-    t0, t1 = window
-    return (t >= t0) & (t <= t1)
+    inside = jnp.ones_like(t, dtype=bool) if window is None else (t >= window[0]) & (t <= window[1])
+    return inside if mask is None else inside & mask
 
 
-def peak(values, t, window=None):
-    """``(max |values|, time of it)`` over ``window``; ``values`` (T,) or (T, k) → per column."""
+def peak(values, t, window=None, mask=None):
+    """``(max |values|, time of it)`` over ``window`` (and the samples where ``mask`` (T,) is true);
+    ``values`` (T,) or (T, k) → per column.  No sample selected gives ``-inf``."""
     values = jnp.asarray(values)
-    mask = _mask(t, window)
+    mask = _mask(t, window, mask)
     if values.ndim == 2:
         mask = mask[:, None]
     a = jnp.where(mask, jnp.abs(values), -jnp.inf)

@@ -22,6 +22,7 @@ from . import controllers as ctl
 from ._validate import check_int, check_positive, check_real, is_concrete
 from .bridge import deflection
 from .coupled import build_system, evaluate, geometry_fast, observe, pack_geometry, unpack_geometry, vector_field
+from .metrics import peak
 from .integrate import rk4
 from .params import Bridge, Vehicle
 
@@ -237,7 +238,7 @@ def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: fl
 
 
 def _cast_floats(tree, dtype):
-    """Every floating (and, outside the rollout, integer-valued parameter) leaf of ``tree`` as ``dtype``."""
+    """Every floating or integer leaf of ``tree`` as ``dtype`` (integer gains such as ``kp=1`` become floats)."""
     def cast(leaf):
         arr = jnp.asarray(leaf)
         return arr.astype(dtype) if jnp.issubdtype(arr.dtype, jnp.floating) or jnp.issubdtype(arr.dtype, jnp.integer) else arr
@@ -335,7 +336,8 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
         return jax.lax.scan(step, carry, (ks, rows), unroll=unroll)
 
     def derived(records, ks):
-        """Per-sample outputs of a block of records (rows k = ks)."""
+        """Per-sample outputs of a block of records (k = ks).  The step-start geometry is recomputed
+        here rather than kept from the loop's rows: measured, keeping them was slower."""
         xs, force, demand = records[:, :ns], records[:, ns:ns + m], records[:, ns + m:]
         t = ks.astype(dtype) * dt
         geoms = jax.vmap(lambda tt: geometry_fast(system, tt))(t)
@@ -348,37 +350,31 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
 
     if window is not None:
         t0, t1, n_valid = window
-        big = jnp.asarray(-1.0, dtype)
 
         def reduce_chunk(acc, c):
-            carry, stats = acc
+            carry, best, sums = acc
             ks = c * chunk + jnp.arange(chunk)
             carry, records = run_chunk(carry, c)
             t, xs, force, demand, ev, midspan = derived(records, ks)
             valid = (ks < n_valid) & (t >= t0) & (t <= t1)
-            signals = (xs[:, 0] if nb else jnp.zeros_like(t), ev.body_acc[:, 0] if nb else jnp.zeros_like(t),
-                       midspan)
+            body = xs[:, 0] if nb else jnp.zeros_like(t)
+            acc_body = ev.body_acc[:, 0] if nb else jnp.zeros_like(t)
             new = []
-            for (best, when), sig in zip(stats[:3], signals):
-                a = jnp.where(valid, jnp.abs(sig), big)
-                i = jnp.argmax(a)
-                better = a[i] > best
-                new.append((jnp.where(better, a[i], best), jnp.where(better, t[i], when)))
-            best_f, when_f = stats[3]
-            af = jnp.where(valid[:, None], jnp.abs(force), big)
-            i_f = jnp.argmax(af, axis=0)
-            cand = jnp.max(af, axis=0)
-            better = cand > best_f
-            new.append((jnp.where(better, cand, best_f), jnp.where(better, t[i_f], when_f)))
+            for (value, when), sig in zip(best, (body, acc_body, midspan, force)):
+                cand, at = peak(sig, t, mask=valid)
+                better = cand > value  # strict: the first instant of a peak is kept across chunks
+                new.append((jnp.where(better, cand, value), jnp.where(better, at, when)))
             w = valid.astype(dtype)
-            sums = stats[4] + jnp.stack([jnp.sum(w * signals[0] ** 2), jnp.sum(w * signals[1] ** 2), jnp.sum(w)])
-            return (carry, tuple(new) + (sums,)), None
+            sums = sums + jnp.stack([jnp.sum(w * body**2), jnp.sum(w * acc_body**2), jnp.sum(w)])
+            return (carry, tuple(new), sums), None
 
-        zero = jnp.zeros((), dtype)
-        stats0 = ((big, zero), (big, zero), (big, zero), (jnp.full((m,), big), jnp.zeros((m,), dtype)),
-                  jnp.zeros((3,), dtype))
-        (_, stats), _ = jax.lax.scan(reduce_chunk, (carry0, stats0), jnp.arange(n_chunks))
-        (md, tmd), (ma, tma), (mm, tmm), (mf, tmf), sums = stats
+        def unset(shape):
+            return jnp.full(shape, -jnp.inf, dtype), jnp.zeros(shape, dtype)
+
+        best0 = (unset(()), unset(()), unset(()), unset((m,)))
+        (_, best, sums), _ = jax.lax.scan(reduce_chunk, (carry0, best0, jnp.zeros((3,), dtype)),
+                                          jnp.arange(n_chunks))
+        (md, tmd), (ma, tma), (mm, tmm), (mf, tmf) = best
         t_last = (jnp.asarray(n_valid, dtype) - 1) * dt
         return RunMetrics(md, tmd, ma, tma, mm, tmm, mf, tmf, jnp.sqrt(sums[0] / sums[2]),
                           jnp.sqrt(sums[1] / sums[2]),
@@ -389,8 +385,7 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
     else:
         _, records = jax.lax.scan(run_chunk, carry0, jnp.arange(n_chunks))
         records = records.reshape((n_chunks * chunk, records.shape[-1]))
-    records = records[:n_steps]
-    t, xs, force, demand, ev, midspan = derived(records, jnp.arange(n_steps))
+    t, xs, force, demand, ev, midspan = derived(records[:n_steps], jnp.arange(n_steps))
     r, rd = xs[:, :nb], xs[:, nb:2 * nb]
     q, qd = xs[:, 2 * nb:2 * nb + n_modes], xs[:, 2 * nb + n_modes:]
     rdd, b, bd, z, zd = ev.body_acc, ev.kin.point_disp, ev.kin.point_vel, ev.kin.wheel_disp, ev.kin.wheel_vel
