@@ -3,7 +3,8 @@
 Commands:
   simulate   one crossing: time histories (CSV), peaks (JSON), figure (PNG)
   sweep      peaks and RMS values against speed (CSV, JSON, PNG)
-  reproduce  the paper's figures and tables into results/paper/
+  tune       automatic gain tuning (PID, SMC, skyhook) under an actuator limit
+  reproduce  the paper's figures and tables into results/paper/ (and results/tuning/)
 """
 
 from __future__ import annotations
@@ -75,6 +76,34 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--batch-size", type=int, default=None, help="speeds per compiled chunk")
     w.add_argument("--out", default="results/sweep", help="output directory")
     _add_controller_args(w)
+
+    t = sub.add_parser("tune", help="tune PID / SMC / skyhook gains by gradients through the rollout")
+    t.add_argument("--controller", choices=("pid", "smc", "skyhook"), default="pid",
+                   help="pid starts from the paper's gains; smc from α = 40 1/s, k = 80 N (tanh boundary, "
+                        "φ = 1e-3 m/s); skyhook from c_sky = 20765 N·s/m (the paper's Kd)")
+    t.add_argument("--speed-kmh", type=float, default=300.0, help="design speed [km/h]")
+    t.add_argument("--robust", action="store_true",
+                   help="tune over the paper's speed sweep (28.8-540 km/h every 3.6 km/h) instead of one speed")
+    t.add_argument("--speeds-kmh", type=float, nargs="+", default=None, help="tune over these speeds [km/h]")
+    t.add_argument("--force-limit", type=float, default=1000.0, help="actuator saturation |U| <= U_max [N] "
+                   "(default 1000; 'inf' for none)")
+    t.add_argument("--actuator-tau", type=float, default=0.0, help="actuator first-order lag [s]")
+    t.add_argument("--period", type=float, default=None, help="control period [s], a multiple of dt")
+    t.add_argument("--boundary", choices=("tanh", "sat", "sign"), default="tanh", help="SMC switching function")
+    t.add_argument("--objective", default="rms_body_acc",
+                   help="term or weighted sum, e.g. 'rms_body_acc+1e-5*rms_force' (terms: rms_body_acc, "
+                        "peak_body_acc, rms_body_disp, peak_body_disp, rms_force, peak_force, stroke)")
+    t.add_argument("--window", choices=("record", "crossing"), default="record",
+                   help="samples the objective is taken over: the whole record (crossing + 1 s) or the crossing")
+    t.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs")
+    t.add_argument("--max-steps", type=int, default=50, help="optimiser iterations")
+    t.add_argument("--rtol", type=float, default=1e-4, help="stop when a step improves the cost by less")
+    t.add_argument("--per-actuator", action="store_true", help="one gain per actuator instead of shared")
+    t.add_argument("--penalty", type=float, default=0.0, help="weight of the smooth force-excess penalty")
+    t.add_argument("--dt", type=float, default=1e-4, help="RK4 time step [s]")
+    t.add_argument("--modes", type=int, default=4, help="number of beam modes")
+    t.add_argument("--quiet", action="store_true", help="no progress line")
+    t.add_argument("--out", default=None, help="output directory (default results/tuning/<controller>_<case>)")
 
     r = sub.add_parser("reproduce", help="the paper's figures and tables into results/paper/")
     r.add_argument("--out", default="results/paper", help="output directory")
@@ -189,6 +218,68 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def tune_start(name: str, boundary: str = "tanh"):
+    """The controller ``vbi-jax tune`` starts from."""
+    import vbi_jax as vj
+    from vbi_jax.controllers import PAPER_PID_GAINS
+
+    if name == "pid":
+        return vj.paper_pid()
+    if name == "smc":
+        return vj.paper_smc(boundary=boundary)
+    return vj.Skyhook(c_sky=PAPER_PID_GAINS[2])
+
+
+def cmd_tune(args) -> int:
+    import math
+
+    import numpy as np
+
+    import vbi_jax as vj
+    import tuning
+    from tuning import report
+    from vbi_jax._validate import check_positive
+
+    vehicle, bridge = vj.paper_bogie(), vj.paper_bridge()
+    if args.robust and args.speeds_kmh:
+        raise ValueError("give --robust or --speeds-kmh, not both")
+    if args.robust:
+        from vbi_jax.reproduce import PAPER_SWEEP_KMH
+        lo, hi, step = PAPER_SWEEP_KMH
+        kmh = np.arange(lo, hi + 1e-9, step)
+        case = "robust"
+    elif args.speeds_kmh:
+        kmh = np.asarray(args.speeds_kmh, dtype=float)
+        case = "speeds"
+    else:
+        check_positive("--speed-kmh", args.speed_kmh)
+        kmh = np.asarray([args.speed_kmh])
+        case = f"{args.speed_kmh:g}kmh"
+    for v in kmh:
+        check_positive("--speeds-kmh", v)
+    limit = args.force_limit
+    if not math.isinf(limit):
+        check_positive("--force-limit", limit)
+    start = tune_start(args.controller, args.boundary)
+    out = args.out or f"results/tuning/{args.controller}_{case}"
+    result = tuning.tune(vehicle, bridge, start, speeds=kmh * KMH, objective=args.objective, window=args.window,
+                         force_limit=limit, tau=args.actuator_tau, period=args.period, optimizer=args.optimizer,
+                         max_steps=args.max_steps, rtol=args.rtol, per_actuator=args.per_actuator,
+                         penalty=args.penalty, dt=args.dt, n_modes=args.modes, progress=not args.quiet)
+    reference = vj.paper_pid() if args.controller != "pid" else None
+    paths = report.write_tune(result, out, vehicle, bridge, reference=reference,
+                              label=f"tuned {args.controller}")
+    b, a = result.metrics["before"], result.metrics["after"]
+    print(f"{result.status} after {result.evaluations} evaluations ({result.rollouts} rollouts) in "
+          f"{result.wall_time:.1f} s; cost {b['cost']:.5g} -> {a['cost']:.5g} {result.settings['objective_units']} "
+          f"({100 * (1 - a['cost'] / b['cost']):.1f} % lower)" if b["cost"] and math.isfinite(b["cost"])
+          else f"{result.status}: cost -> {a['cost']:.5g}")
+    print("tuned: " + report.gains_text(result.controller, result.settings["gains"])
+          + f"; peak force {a['mean']['peak_force']:.1f} N (limit {limit:g} N)")
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
 def cmd_reproduce(args) -> int:
     from vbi_jax.reproduce import reproduce, search_smc_gains
 
@@ -204,7 +295,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     jax.config.update("jax_enable_x64", not args.float32)
     try:
-        return {"simulate": cmd_simulate, "sweep": cmd_sweep, "reproduce": cmd_reproduce}[args.command](args)
+        return {"simulate": cmd_simulate, "sweep": cmd_sweep, "tune": cmd_tune,
+                "reproduce": cmd_reproduce}[args.command](args)
     except ValueError as exc:
         print(f"vbi-jax: error: {exc}", file=sys.stderr)
         return 2

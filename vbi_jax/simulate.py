@@ -43,8 +43,8 @@ class Trajectory(NamedTuple):
     the vehicle lacks); ``point_disp`` b_j, ``point_vel`` ḃ_j (T, m);
     ``wheel_disp`` z_j, ``wheel_vel`` ż_j (T, m); ``axle_position`` ξ_j and
     ``on_span`` Ψ_j (T, m); ``contact_force`` R_j (T, m) [N], upward on the wheel;
-    ``force`` applied actuator force and ``demand`` the controller's (saturated)
-    demand (T, m) [N]; ``modal`` q and ``modal_vel`` q̇ (T, n); ``midspan``
+    ``force`` applied actuator force, ``demand`` the controller's demand after
+    saturation at the force limit and ``raw_demand`` before it (T, m) [N]; ``modal`` q and ``modal_vel`` q̇ (T, n); ``midspan``
     w(L/2, t) (T,) [m]; ``bridge`` the span, for :meth:`deflection`.
     """
 
@@ -63,6 +63,7 @@ class Trajectory(NamedTuple):
     contact_force: jnp.ndarray
     force: jnp.ndarray
     demand: jnp.ndarray
+    raw_demand: jnp.ndarray
     modal: jnp.ndarray
     modal_vel: jnp.ndarray
     midspan: jnp.ndarray
@@ -293,6 +294,11 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
     nb = system.n_body
     ns = system.n_state
 
+    def saturate(demand):
+        if settings.force_limit is None:
+            return demand
+        return jnp.clip(demand, -settings.force_limit, settings.force_limit)
+
     # Time-only data (mode shapes at the axles, Woodbury weights) at the three stage instants of
     # every step is computed outside the time loop, vectorised over a chunk of steps, one packed
     # array per step; chunks bound its memory.  Its derivatives are then vectorised too.
@@ -313,16 +319,15 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
         kin = observe(system, x, g0)
         new_demand, new_cstate = controller.command(cstate, kin, ctx)
         new_demand = jnp.asarray(new_demand, dtype)
-        if settings.force_limit is not None:
-            new_demand = jnp.clip(new_demand, -settings.force_limit, settings.force_limit)
         update = (k % m_period) == 0
-        demand = jnp.where(update, new_demand, demand)
+        demand = jnp.where(update, new_demand, demand)  # held between control updates, unsaturated
         cstate = jax.tree_util.tree_map(lambda new, old: jnp.where(update, new, old), new_cstate, cstate)
+        applied = saturate(demand)
         # Actuator force at the stage offsets: U(h) = D + (U_k − D)·exp(−h/τ); U = D without lag.
-        f0, f_mid, f_end = (demand + (force0 - demand) * decay[i] for i in range(3))
+        f0, f_mid, f_end = (applied + (force0 - applied) * decay[i] for i in range(3))
         x_next = step_rk4(x, dt, ((g0, f0), (g_mid, f_mid), (g_end, f_end)))
-        # Record only the state and the forces (one small write per step); everything derived from
-        # them is evaluated after the loop, vectorised over the steps.
+        # Record only the state, the force and the raw demand (one small write per step); everything
+        # derived from them (the saturated demand included) is evaluated after the loop, vectorised.
         return (x_next, f_end, demand, cstate), jnp.concatenate([x, f0, demand])
 
     # Rematerialise each step in the backward pass: reverse mode then stores only the carry per
@@ -338,13 +343,13 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
     def derived(records, ks):
         """Per-sample outputs of a block of records (k = ks).  The step-start geometry is recomputed
         here rather than kept from the loop's rows: measured, keeping them was slower."""
-        xs, force, demand = records[:, :ns], records[:, ns:ns + m], records[:, ns + m:]
+        xs, force, raw = records[:, :ns], records[:, ns:ns + m], records[:, ns + m:]
         t = ks.astype(dtype) * dt
         geoms = jax.vmap(lambda tt: geometry_fast(system, tt))(t)
         ev = jax.vmap(lambda x, g, f: evaluate(system, x, g, f))(xs, geoms, force)
         q = xs[:, 2 * nb:2 * nb + n_modes]
         midspan = deflection(bridge, q, jnp.asarray([bridge.L / 2], dtype))[:, 0]
-        return t, xs, force, demand, ev, midspan
+        return t, xs, force, raw, ev, midspan
 
     carry0 = (x0, zero_force, zero_force, controller.init(ctx))
 
@@ -355,7 +360,7 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
             carry, best, sums = acc
             ks = c * chunk + jnp.arange(chunk)
             carry, records = run_chunk(carry, c)
-            t, xs, force, demand, ev, midspan = derived(records, ks)
+            t, xs, force, _, ev, midspan = derived(records, ks)
             valid = (ks < n_valid) & (t >= t0) & (t <= t1)
             body = xs[:, 0] if nb else jnp.zeros_like(t)
             acc_body = ev.body_acc[:, 0] if nb else jnp.zeros_like(t)
@@ -385,7 +390,7 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
     else:
         _, records = jax.lax.scan(run_chunk, carry0, jnp.arange(n_chunks))
         records = records.reshape((n_chunks * chunk, records.shape[-1]))
-    t, xs, force, demand, ev, midspan = derived(records[:n_steps], jnp.arange(n_steps))
+    t, xs, force, raw, ev, midspan = derived(records[:n_steps], jnp.arange(n_steps))
     r, rd = xs[:, :nb], xs[:, nb:2 * nb]
     q, qd = xs[:, 2 * nb:2 * nb + n_modes], xs[:, 2 * nb + n_modes:]
     rdd, b, bd, z, zd = ev.body_acc, ev.kin.point_disp, ev.kin.point_vel, ev.kin.wheel_disp, ev.kin.wheel_vel
@@ -397,8 +402,8 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
     xi = speed * t[:, None] + system.lead[None, :]
     return Trajectory(t=t, body_disp=dof(r, 0), body_pitch=dof(r, 1), body_vel=dof(rd, 0), body_acc=dof(rdd, 0),
                       body_pitch_acc=dof(rdd, 1), point_disp=b, point_vel=bd, wheel_disp=z, wheel_vel=zd,
-                      axle_position=xi, on_span=on, contact_force=contact, force=force, demand=demand,
-                      modal=q, modal_vel=qd, midspan=midspan, bridge=bridge)
+                      axle_position=xi, on_span=on, contact_force=contact, force=force, demand=saturate(raw),
+                      raw_demand=raw, modal=q, modal_vel=qd, midspan=midspan, bridge=bridge)
 
 
 _rollout = jax.jit(_rollout_core, static_argnames=("n_steps", "n_modes", "unroll", "geometry_chunk"))

@@ -1,0 +1,216 @@
+"""The tuning problem: a grid of crossings, and its cost as a differentiable function of the gains.
+
+A problem is a set of *entries* — (vehicle, bridge, speed) triples: one speed, a set of
+speeds, or speeds × parameter samples — each simulated over its own duration with the
+same dt and controller.  Entries of similar length are stacked into *groups*; each group
+is one vmapped rollout of a fixed number of steps (its longest entry's), the shorter
+entries' windows ending at their own last sample (so each equals ``vj.simulate`` at its
+speed).  The cost is the reduction over entries of
+
+    J_e · (1 + penalty · force_excess_e),
+
+and the optimiser sees its logarithm (see :func:`cost`): ``mean`` (the default) or a soft
+maximum of the entries' log-costs (it tends to the worst entry as ``τ → 0``).
+
+Everything numeric here is traced data (:class:`Data`); :class:`Structure` holds the
+static choices (shapes and names) and is hashable, so one compilation serves every
+problem of the same shape — a different force limit, speed set of the same size or
+starting gains reuse it.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import vbi_jax as vj
+from vbi_jax.simulate import _rollout_core, plan_run
+
+from . import objectives as obj
+from .gains import GainSpace
+
+REDUCTIONS = ("mean", "softmax")
+WINDOWS = ("record", "crossing")
+
+
+class Group(NamedTuple):
+    """Stacked entries of one group (leading axis B, absent when the group has one entry)."""
+
+    vehicle: Any
+    bridge: Any
+    speed: Any
+    window: Any
+
+
+class Data(NamedTuple):
+    """Traced inputs of the cost: the controller template (its force limit and lag included),
+    the groups, ``dt`` [s], the penalty weight and the soft-max temperature."""
+
+    template: Any
+    groups: tuple
+    dt: Any
+    penalty: Any
+    temperature: Any
+
+
+class Structure(NamedTuple):
+    """Static choices: gain space, objective, steps per group, batched flags, control multiple,
+    modes, scan unroll, reduction."""
+
+    space: GainSpace
+    objective: obj.Objective
+    n_steps: tuple[int, ...]
+    batched: tuple[bool, ...]
+    m_period: int
+    n_modes: int
+    unroll: int
+    reduction: str
+    body_dofs: int
+
+
+class Entry(NamedTuple):
+    """One crossing: ``scenario`` index, parameters, speed [m/s], its steps and window [s]."""
+
+    scenario: int
+    vehicle: vj.Vehicle
+    bridge: vj.Bridge
+    speed: float
+    n_steps: int
+    window: tuple[float, float]
+
+
+def entry_window(window, vehicle, bridge, speed, n_steps, dt) -> tuple[float, float]:
+    """``window`` (``"record"``, ``"crossing"`` or ``(t0, t1)`` [s]) for one entry, cut at its last sample."""
+    last = (n_steps - 0.5) * dt
+    if window == "record":
+        t0, t1 = 0.0, last
+    elif window == "crossing":
+        t0, t1 = 0.0, float((bridge.L + float(vehicle.spread)) / speed)
+    else:
+        t0, t1 = (float(w) for w in window)
+    return t0, min(t1, last)
+
+
+def make_entries(scenarios, controller, speeds, *, dt, duration, n_modes, window) -> tuple[list[Entry], int]:
+    """Validate every (vehicle, bridge, speed) against the simulator's own checks; returns the entries
+    and the control multiple.  Raises ``ValueError`` by name before anything is compiled."""
+    entries, m_period = [], None
+    for index, (vehicle, bridge) in enumerate(scenarios):
+        for speed in speeds:
+            plan = plan_run(vehicle, bridge, controller, speed=speed, dt=dt, duration=duration, n_modes=n_modes)
+            m_period = plan.m_period
+            w = entry_window(window, vehicle, bridge, speed, plan.n_steps, dt)
+            if w[1] < w[0]:
+                raise ValueError(f"window {window!r} selects no samples at speed {speed:g} m/s "
+                                 f"(the record ends at {(plan.n_steps - 1) * dt:g} s)")
+            entries.append(Entry(index, vehicle, bridge, float(speed), plan.n_steps, w))
+    return entries, m_period
+
+
+def group_entries(entries: list[Entry], groups: int) -> list[list[Entry]]:
+    """Sort by length and split into at most ``groups`` contiguous groups of near-equal size."""
+    order = sorted(entries, key=lambda e: e.n_steps)
+    groups = max(1, min(groups, len(order)))
+    bounds = np.linspace(0, len(order), groups + 1).round().astype(int)
+    return [order[a:b] for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+
+
+def build(entries: list[Entry], grouped: list[list[Entry]], template, space: GainSpace, objective, *, dt,
+          m_period: int, n_modes: int, unroll: int, reduction: str, penalty: float,
+          temperature: float) -> tuple[Data, Structure]:
+    """Stack the grouped entries into :class:`Data` and settle the :class:`Structure`."""
+    groups, n_steps, batched = [], [], []
+    for members in grouped:
+        if len(members) == 1:
+            e = members[0]
+            groups.append(Group(e.vehicle, e.bridge, jnp.asarray(e.speed), jnp.asarray(e.window)))
+            batched.append(False)
+        else:
+            groups.append(Group(vj.batch([e.vehicle for e in members]).tree,
+                                vj.batch([e.bridge for e in members]).tree,
+                                jnp.asarray([e.speed for e in members]), jnp.asarray([e.window for e in members])))
+            batched.append(True)
+        n_steps.append(max(e.n_steps for e in members))
+    vehicle = entries[0].vehicle
+    data = Data(template=template, groups=tuple(groups), dt=jnp.asarray(float(dt)),
+                penalty=jnp.asarray(float(penalty)), temperature=jnp.asarray(float(temperature)))
+    structure = Structure(space=space, objective=objective, n_steps=tuple(n_steps), batched=tuple(batched),
+                          m_period=m_period, n_modes=n_modes, unroll=unroll, reduction=reduction,
+                          body_dofs=vehicle.body_dofs)
+    return data, structure
+
+
+def _entry_terms(structure: Structure, controller, dt, n_steps: int, names: tuple[str, ...]):
+    """``f(vehicle, bridge, speed, window) -> (objective, force_excess, *named terms)`` for one entry."""
+    zeros = (jnp.zeros((structure.body_dofs,)), jnp.zeros((structure.body_dofs,)))
+
+    def f(vehicle, bridge, speed, window):
+        traj = _rollout_core(vehicle, bridge, controller, speed, dt, structure.m_period, zeros, n_steps=n_steps,
+                             n_modes=structure.n_modes, unroll=structure.unroll)
+        limit = controller.force_limit
+        excess = obj.force_excess(traj, window, limit) if limit is not None else jnp.zeros(())
+        return (structure.objective(traj, window), excess) + tuple(obj.TERMS[n](traj, window) for n in names)
+
+    return f
+
+
+def entry_values(theta, data: Data, structure: Structure, names: tuple[str, ...] = ()):
+    """Per-entry ``(objective (E,), force_excess (E,), {name: (E,)})`` at gains ``θ``, entries in group order."""
+    controller = structure.space.controller(data.template, theta)
+    outs = []
+    for group, n_steps, batched in zip(data.groups, structure.n_steps, structure.batched):
+        f = _entry_terms(structure, controller, data.dt, n_steps, names)
+        out = jax.vmap(f)(*group) if batched else tuple(jnp.reshape(v, (1,)) for v in f(*group))
+        outs.append(out)
+    cols = [jnp.concatenate([o[i] for o in outs]) for i in range(2 + len(names))]
+    return cols[0], cols[1], dict(zip(names, cols[2:]))
+
+
+def cost(theta, data: Data, structure: Structure):
+    """The scalar the optimiser minimises: the log of the reduced cost (dimensionless, scale-free).
+
+    ``log mean_e J_e·(1 + penalty·excess_e)``, or for ``softmax`` the soft maximum of the entries'
+    log-costs ``τ·log mean_e exp(log J_e / τ)`` (``τ`` in log units: 0.1 ≈ 10 %).  Working on the log
+    makes the gradient relative (∇J/J): a cost of 10⁻¹⁴ (a body held still) and one of 10²⁴ (a
+    destabilised loop) are both well scaled, and the relative-improvement stop is a difference."""
+    j, excess, _ = entry_values(theta, data, structure)
+    per_entry = j * (1.0 + data.penalty * excess)
+    tiny = jnp.finfo(per_entry.dtype).tiny
+    if structure.reduction == "mean":
+        return jnp.log(jnp.mean(per_entry) + tiny)
+    tau = data.temperature
+    return tau * (jax.nn.logsumexp(jnp.log(per_entry + tiny) / tau) - jnp.log(per_entry.shape[0]))
+
+
+def scenario_grid(vehicle, bridge, *, body_mass: float = 0.0, stiffness: float = 0.0) -> list[tuple]:
+    """The nominal ``(vehicle, bridge)`` and its perturbed corners, as a list of pairs.
+
+    ``body_mass``: fraction by which the body mass (and the pitch inertia with it: a rigid body of the
+    same shape) is lowered and raised; ``stiffness``: the same for the bending stiffness EI (through E).
+    Every sign combination of the nonzero perturbations is included: 1 + 2^k scenarios for k of them
+    (``body_mass=0.1, stiffness=0.1`` gives the nominal and its four ±10 % corners)."""
+    import dataclasses
+    import itertools
+
+    for name, frac in (("body_mass", body_mass), ("stiffness", stiffness)):
+        if not 0.0 <= float(frac) < 1.0:
+            raise ValueError(f"{name} perturbation must be a fraction in [0, 1), got {frac!r}")
+    axes = [a for a in (("body_mass", body_mass), ("stiffness", stiffness)) if a[1] > 0]
+    out = [(vehicle, bridge)]
+    for signs in itertools.product((-1.0, 1.0), repeat=len(axes)):
+        v, b = vehicle, bridge
+        for (name, frac), s in zip(axes, signs):
+            f = 1.0 + s * frac
+            if name == "body_mass":
+                v = dataclasses.replace(v, body_mass=v.body_mass * f, body_inertia=v.body_inertia * f)
+            else:
+                b = dataclasses.replace(b, E=b.E * f)
+        out.append((v, b))
+    return out if axes else out[:1]
+
+
+__all__ = ["Data", "Structure", "Group", "Entry", "make_entries", "group_entries", "build", "cost",
+           "entry_values", "scenario_grid", "entry_window"]
