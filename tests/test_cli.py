@@ -68,3 +68,40 @@ def test_sweep_command(tmp_path, capsys):
     assert (out / "sweep.png").exists() and json.loads((out / "sweep.json").read_text())["peaks"]
     assert main(["sweep", "--from-kmh", "300", "--to-kmh", "200", "--out", str(out)]) == 2
     assert "--to-kmh" in capsys.readouterr().err
+
+
+def test_tune_command_writes_json_and_figures(tmp_path, capsys):
+    out = tmp_path / "tune"
+    rc = main(["tune", "--controller", "skyhook", "--speeds-kmh", "250", "300", "--dt", "4e-4", "--max-steps", "2",
+               "--force-limit", "500", "--window", "crossing", "--quiet", "--out", str(out)])
+    assert rc == 0
+    data = json.loads((out / "tune.json").read_text())
+    assert data["controller"] == "Skyhook" and data["settings"]["force_limit_N"] == 500.0
+    assert data["settings"]["speeds_kmh"] == pytest.approx([250.0, 300.0])
+    assert data["metrics"]["after"]["cost"] <= data["metrics"]["before"]["cost"]
+    assert len(data["history"]["cost"]) == len(data["history"]["gains"]["c_sky"])
+    for name in ("convergence.png", "body_acc.png", "sweep.png"):
+        assert (out / name).read_bytes()[:4] == b"\x89PNG", name
+    rows = np.genfromtxt(out / "sweep.csv", delimiter=",", names=True)
+    np.testing.assert_allclose(rows["speed_kmh"], [250.0, 300.0])
+    assert "tuned: c_sky" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["tune", "--force-limit", "-1"], "--force-limit"),
+    (["tune", "--force-limit", "0"], "--force-limit"),
+    (["tune", "--actuator-tau", "-0.1"], "tau"),
+    (["tune", "--max-steps", "0"], "max_steps"),
+    (["tune", "--speed-kmh", "0"], "--speed-kmh"),
+    (["tune", "--speeds-kmh", "100", "-3"], "--speeds-kmh"),
+    (["tune", "--robust", "--speeds-kmh", "100"], "--robust"),
+    (["tune", "--objective", "comfort"], "comfort"),
+    (["tune", "--perturb-mass", "1.5"], "body_mass"),
+])
+def test_tune_bad_input_is_one_line_exit_2(args, needle, tmp_path, capsys):
+    out = tmp_path / "never"
+    rc = main(args + ["--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert needle in err and "\n" not in err and "Traceback" not in err
+    assert not out.exists()

@@ -18,3 +18,20 @@ def test_readme_example_runs():
     namespace: dict = {}
     exec(compile(code, "README.md", "exec"), namespace)
     assert namespace["grad"] < 0  # more proportional gain, less RMS acceleration at the paper's gains
+
+
+def test_tuning_docstring_examples():
+    import tuning.objectives
+
+    result = doctest.testmod(tuning.objectives, optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0
+
+
+def test_readme_tuning_example_runs():
+    text = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    namespace: dict = {}
+    exec(compile(blocks[0] + blocks[1], "README.md", "exec"), namespace)
+    r = namespace["r"]
+    assert r.metrics["after"]["cost"] < 0.2 * r.metrics["before"]["cost"]
+    assert float(abs(namespace["tuned"].force).max()) <= 1000.0

@@ -11,8 +11,9 @@ the problem (entries, groups, cost) in :mod:`tuning.problem` and the optax loop 
 from . import objectives
 from .gains import GainSpace, default_gains, gain_space
 from .objectives import Objective, parse, weighted
+from .pareto import ParetoResult, pareto
 from .problem import scenario_grid
 from .tuner import TuneResult, actuator_bandwidth, tune
 
-__all__ = ["tune", "TuneResult", "actuator_bandwidth", "objectives", "Objective", "parse", "weighted",
+__all__ = ["tune", "TuneResult", "pareto", "ParetoResult", "actuator_bandwidth", "objectives", "Objective", "parse", "weighted",
            "GainSpace", "gain_space", "default_gains", "scenario_grid"]

@@ -100,7 +100,12 @@ def make_entries(scenarios, controller, speeds, *, dt, duration, n_modes, window
     entries, m_period = [], None
     for index, (vehicle, bridge) in enumerate(scenarios):
         for speed in speeds:
-            plan = plan_run(vehicle, bridge, controller, speed=speed, dt=dt, duration=duration, n_modes=n_modes)
+            run_for = duration
+            if duration is None and window != "record":
+                # The system is causal: nothing after the window's end changes the samples inside it,
+                # so the rollout stops there (the crossing window: when the last axle leaves).
+                run_for = entry_window(window, vehicle, bridge, speed, 1 << 62, dt)[1] + float(dt)
+            plan = plan_run(vehicle, bridge, controller, speed=speed, dt=dt, duration=run_for, n_modes=n_modes)
             m_period = plan.m_period
             w = entry_window(window, vehicle, bridge, speed, plan.n_steps, dt)
             if w[1] < w[0]:
@@ -111,10 +116,31 @@ def make_entries(scenarios, controller, speeds, *, dt, duration, n_modes, window
 
 
 def group_entries(entries: list[Entry], groups: int) -> list[list[Entry]]:
-    """Sort by length and split into at most ``groups`` contiguous groups of near-equal size."""
+    """Sort by length and split into at most ``groups`` contiguous groups, choosing the boundaries
+    that minimise the padded work Σ_g (entries in g) × (longest in g) (dynamic programming; equal
+    counts above 2000 entries).  Each group is one vmapped rollout of its longest entry's steps."""
     order = sorted(entries, key=lambda e: e.n_steps)
-    groups = max(1, min(groups, len(order)))
-    bounds = np.linspace(0, len(order), groups + 1).round().astype(int)
+    n = [e.n_steps for e in order]
+    E, G = len(order), max(1, min(groups, len(order)))
+    if E > 2000:
+        bounds = np.linspace(0, E, G + 1).round().astype(int).tolist()
+    else:
+        inf = float("inf")
+        best = [[inf] * (E + 1) for _ in range(G + 1)]
+        cut = [[0] * (E + 1) for _ in range(G + 1)]
+        best[0][0] = 0.0
+        for g in range(1, G + 1):
+            for i in range(1, E + 1):
+                for j in range(g - 1, i):
+                    c = best[g - 1][j] + (i - j) * n[i - 1]
+                    if c < best[g][i]:
+                        best[g][i], cut[g][i] = c, j
+        g = min(range(1, G + 1), key=lambda k: (best[k][E], k))  # fewest groups among the cheapest
+        bounds, i = [E], E
+        for k in range(g, 0, -1):
+            i = cut[k][i]
+            bounds.append(i)
+        bounds = bounds[::-1]
     return [order[a:b] for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
 

@@ -115,7 +115,7 @@ def write_tune(result, out, vehicle, bridge, *, reference=None, label: str = "tu
     if len(s["speeds_m_s"]) > 1:
         speeds = np.asarray(s["speeds_m_s"])
         kmh = speeds * 3.6
-        kw = dict(dt=s["dt_s"], n_modes=s["n_modes"], groups=min(4, len(speeds)))
+        kw = dict(dt=s["dt_s"], n_modes=s["n_modes"], groups=1 if len(speeds) <= 8 else 4)
         curves = {"start gains": (vj.sweep(vehicle, bridge, result.start, speeds, **kw), "#7f7f7f"),
                   label: (vj.sweep(vehicle, bridge, result.controller, speeds, **kw), plots.colour("pid"))}
         if reference is not None:

@@ -144,6 +144,7 @@ class Prepared(NamedTuple):
     structure: problem.Structure
     method: optimize.Method
     entries: list
+    order: list
     settings: dict
 
 
@@ -204,7 +205,10 @@ def prepare(vehicle, bridge, controller, *, speeds, objective=obj.DEFAULT, windo
     data, structure = problem.build(entries, grouped, template, space, objective, dt=dt, m_period=m_period,
                                     n_modes=n_modes, unroll=unroll, reduction=reduction, penalty=penalty,
                                     temperature=temperature)
-    method = optimize.Method(name=optimizer, learning_rate=float(learning_rate), decay_steps=max_steps)
+    # Static settings the chosen optimiser does not use are left at their defaults, so that they do not
+    # force a recompilation (L-BFGS runs of any length share one compiled step).
+    method = (optimize.Method(name=optimizer, learning_rate=float(learning_rate), decay_steps=max_steps)
+              if optimizer == "adam" else optimize.Method(name=optimizer))
     settings = {"objective": objective.describe(), "objective_units": objective.units,
                 "window": window if isinstance(window, str) else list(window),
                 "speeds_m_s": speeds, "speeds_kmh": [v * 3.6 for v in speeds], "n_scenarios": len(scenarios),
@@ -217,7 +221,8 @@ def prepare(vehicle, bridge, controller, *, speeds, objective=obj.DEFAULT, windo
                 "optimizer": optimizer, "max_steps": max_steps, "rtol": float(rtol),
                 "learning_rate": float(learning_rate) if optimizer == "adam" else None,
                 "dt_s": float(dt), "n_modes": n_modes, "groups": len(grouped), "entries": len(entries)}
-    return Prepared(template, space, data, structure, method, entries, settings)
+    order = [e for group in grouped for e in group]  # the entries in the order the cost sees them
+    return Prepared(template, space, data, structure, method, entries, order, settings)
 
 
 _evaluate = jax.jit(problem.entry_values, static_argnames=("structure", "names"))
@@ -226,9 +231,8 @@ _evaluate = jax.jit(problem.entry_values, static_argnames=("structure", "names")
 def evaluate(prepared: Prepared, theta) -> dict:
     """Per-entry objective and metric values at coordinates ``θ`` (one forward pass, jit-compiled)."""
     j, excess, terms = _evaluate(jnp.asarray(theta), prepared.data, prepared.structure, METRIC_NAMES)
-    order = [e for group in problem.group_entries(prepared.entries, prepared.settings["groups"]) for e in group]
     entries = []
-    for i, e in enumerate(order):
+    for i, e in enumerate(prepared.order):
         row = {"scenario": e.scenario, "speed_m_s": e.speed, "speed_kmh": e.speed * 3.6,
                "objective": float(j[i]), "force_excess": float(excess[i])}
         row.update({n: float(terms[n][i]) for n in METRIC_NAMES})

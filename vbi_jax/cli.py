@@ -98,6 +98,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs")
     t.add_argument("--max-steps", type=int, default=50, help="optimiser iterations")
     t.add_argument("--rtol", type=float, default=1e-4, help="stop when a step improves the cost by less")
+    t.add_argument("--perturb-mass", type=float, default=0.0,
+                   help="also tune over body mass (and pitch inertia) lowered and raised by this fraction, e.g. 0.1")
+    t.add_argument("--perturb-stiffness", type=float, default=0.0,
+                   help="also tune over the bridge's EI lowered and raised by this fraction, e.g. 0.1")
+    t.add_argument("--reduction", choices=("mean", "softmax"), default="mean",
+                   help="how the cost is reduced over speeds and samples")
     t.add_argument("--per-actuator", action="store_true", help="one gain per actuator instead of shared")
     t.add_argument("--penalty", type=float, default=0.0, help="weight of the smooth force-excess penalty")
     t.add_argument("--dt", type=float, default=1e-4, help="RK4 time step [s]")
@@ -105,10 +111,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true", help="no progress line")
     t.add_argument("--out", default=None, help="output directory (default results/tuning/<controller>_<case>)")
 
-    r = sub.add_parser("reproduce", help="the paper's figures and tables into results/paper/")
+    r = sub.add_parser("reproduce", help="the paper's figures and tables into results/paper/, paper gains "
+                                         "against tuned gains into results/tuning/")
     r.add_argument("--out", default="results/paper", help="output directory")
+    r.add_argument("--tuning-out", default="results/tuning", help="output directory of the tuning cases")
+    r.add_argument("--no-tuning", action="store_true", help="only the paper's figures and tables")
     r.add_argument("--quick", action="store_true",
-                   help="smoke test: dt = 4e-4 s, 15 sweep speeds, no SMC gain search")
+                   help="smoke test: dt = 4e-4 s, 15 sweep speeds, no SMC gain search, two tuning iterations")
     return parser
 
 
@@ -260,12 +269,17 @@ def cmd_tune(args) -> int:
     limit = args.force_limit
     if not math.isinf(limit):
         check_positive("--force-limit", limit)
+    scenarios = tuning.scenario_grid(vehicle, bridge, body_mass=args.perturb_mass,
+                                     stiffness=args.perturb_stiffness)
+    if len(scenarios) > 1:
+        case += "_samples"
     start = tune_start(args.controller, args.boundary)
     out = args.out or f"results/tuning/{args.controller}_{case}"
     result = tuning.tune(vehicle, bridge, start, speeds=kmh * KMH, objective=args.objective, window=args.window,
                          force_limit=limit, tau=args.actuator_tau, period=args.period, optimizer=args.optimizer,
                          max_steps=args.max_steps, rtol=args.rtol, per_actuator=args.per_actuator,
-                         penalty=args.penalty, dt=args.dt, n_modes=args.modes, progress=not args.quiet)
+                         penalty=args.penalty, dt=args.dt, n_modes=args.modes, progress=not args.quiet,
+                         scenarios=scenarios, reduction=args.reduction)
     reference = vj.paper_pid() if args.controller != "pid" else None
     paths = report.write_tune(result, out, vehicle, bridge, reference=reference,
                               label=f"tuned {args.controller}")
@@ -286,6 +300,11 @@ def cmd_reproduce(args) -> int:
     search = None if args.quick else search_smc_gains()
     paths = reproduce(args.out, quick=args.quick, search=search)
     print("wrote " + ", ".join(str(p) for p in paths))
+    if not args.no_tuning:
+        from tuning.reproduce import reproduce_tuning
+
+        paths = reproduce_tuning(args.tuning_out, quick=args.quick)
+        print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 
 

@@ -1,0 +1,254 @@
+"""tuning/: objectives' gradients, the evidence the issue asks for, safeguards and bad input."""
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import tuning
+import vbi_jax as vj
+from tuning import objectives, optimize, problem
+from tuning.tuner import prepare
+
+SPEED = 300 / 3.6
+BOGIE, BRIDGE = vj.paper_bogie(), vj.paper_bridge()
+
+
+def central_fd(f, x, h):
+    x = np.asarray(x, dtype=float)
+    cols = []
+    for i in range(x.size):
+        e = np.zeros_like(x)
+        e[i] = h
+        cols.append((np.asarray(f(x + e)) - np.asarray(f(x - e))) / (2 * h))
+    return np.stack(cols, axis=-1)
+
+
+def _terms_fn(controller, names, force_limit=None, duration=0.3):
+    """θ (log gains) -> vector of the named terms (and force_excess) on a 0.3 s crossing."""
+    prep = prepare(BOGIE, BRIDGE, controller, speeds=SPEED, force_limit=force_limit or 1e6, duration=duration)
+    space, data, structure = prep.space, prep.data, prep.structure
+
+    def f(theta):
+        _, excess, terms = problem.entry_values(theta, data, structure, names)
+        return jnp.concatenate([excess] + [terms[n] for n in names])
+
+    return jax.jit(f), space.coordinates(prep.template)
+
+
+def test_every_objective_gradient_matches_central_differences():
+    # Tolerance 1e-6 relative (float64): central differences with h = 1e-5 in log-gain units have
+    # truncation error ~h²·f''' ≈ 1e-10 and rounding error ~eps/h ≈ 1e-11 relative.
+    names = tuple(objectives.TERMS)
+    f, theta = _terms_fn(vj.paper_pid(), names)
+    jac = np.asarray(jax.jacrev(f)(jnp.asarray(theta)))
+    fd = central_fd(f, theta, 1e-5)
+    for row, name in enumerate(("force_excess",) + names):
+        if name == "force_excess":
+            assert np.all(jac[row] == 0) and np.all(fd[row] == 0)  # the limit (1 MN) is never reached
+            continue
+        err = np.linalg.norm(jac[row] - fd[row]) / np.linalg.norm(fd[row])
+        assert err < 1e-6, (name, jac[row], fd[row], err)
+
+
+def test_force_excess_penalty_gradient_matches_central_differences():
+    # Skyhook (no integrator state, so no anti-windup switching) saturating at 40 N.
+    f, theta = _terms_fn(vj.Skyhook(c_sky=3e4), ("rms_body_acc",), force_limit=40.0)
+    jac = np.asarray(jax.jacrev(f)(jnp.asarray(theta)))
+    fd = central_fd(f, theta, 1e-5)
+    assert fd[0, 0] > 0  # the demand does exceed the limit
+    np.testing.assert_allclose(jac, fd, rtol=1e-6)
+
+
+@pytest.mark.parametrize("reduction", ["mean", "softmax"])
+def test_reduced_log_cost_gradient_over_speeds_matches_central_differences(reduction):
+    # SMC with a tanh boundary: all three of α, k, φ, over two speeds (one vmapped group).
+    prep = prepare(BOGIE, BRIDGE, vj.paper_smc(boundary="tanh", phi=0.02), speeds=[250 / 3.6, SPEED],
+                   force_limit=1e6, duration=0.25, reduction=reduction, penalty=0.5)
+    assert prep.structure.batched == (True,)
+
+    def f(theta):
+        return problem.cost(theta, prep.data, prep.structure)
+
+    theta = prep.space.coordinates(prep.template)
+    g = np.asarray(jax.jit(jax.grad(f))(jnp.asarray(theta)))
+    fd = central_fd(jax.jit(f), theta, 1e-5)
+    np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max())
+
+
+@pytest.fixture(scope="module")
+def paper_pid_run():
+    return vj.simulate(BOGIE, BRIDGE, vj.paper_pid(), speed=SPEED)
+
+
+def rms_acc(traj):
+    return float(jnp.sqrt(jnp.mean(traj.body_acc**2)))
+
+
+def test_tuned_pid_beats_paper_gains_at_their_own_peak_force(paper_pid_run):
+    limit = float(jnp.abs(paper_pid_run.force).max())  # the paper's gains, measured here: ~306 N
+    result = tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=limit)
+    tuned = vj.simulate(BOGIE, BRIDGE, result.controller, speed=SPEED)
+    paper, after = rms_acc(paper_pid_run), rms_acc(tuned)
+    print(f"limit {limit:.1f} N: RMS body acceleration {paper:.5f} -> {after:.5f} m/s² "
+          f"({100 * (1 - after / paper):.1f} % lower), {result.evaluations} evaluations, {result.gains()}")
+    assert after <= 0.85 * paper
+    assert float(jnp.abs(tuned.force).max()) <= limit * (1 + 1e-12)
+    # The result's own metrics are the simulator's (same samples, same window).
+    assert result.metrics["after"]["mean"]["rms_body_acc"] == pytest.approx(after, rel=1e-10)
+    start = vj.simulate(BOGIE, BRIDGE, result.start, speed=SPEED)
+    assert result.metrics["before"]["mean"]["rms_body_acc"] == pytest.approx(rms_acc(start), rel=1e-10)
+    # The paper's gains with the limit at their own peak: the same run but for the anti-windup
+    # freezing the integral at the one sample where |U| reaches the limit.
+    assert rms_acc(start) == pytest.approx(paper, rel=1e-4)
+    assert result.status == "converged"
+    hist = result.history["cost"]
+    assert np.all(np.diff(hist) <= 1e-15 * hist[0])  # L-BFGS steps are only accepted downhill
+    json.dumps(result.to_json(), allow_nan=False)
+
+
+def test_one_kilonewton_tuning_cuts_rms_acceleration_by_80_percent(paper_pid_run):
+    result = tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=1000.0)
+    tuned = vj.simulate(BOGIE, BRIDGE, result.controller, speed=SPEED)
+    paper, after = rms_acc(paper_pid_run), rms_acc(tuned)
+    print(f"1 kN: {paper:.5f} -> {after:.3g} m/s² ({100 * (1 - after / paper):.2f} % lower); {result.gains()}")
+    assert after <= 0.2 * paper
+    assert float(jnp.abs(tuned.force).max()) <= 1000.0
+
+
+def test_step_compiles_once_across_iterations_and_force_limits():
+    kw = dict(speeds=SPEED, duration=0.2, rtol=0.0)
+    tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), force_limit=500.0, max_steps=2, **kw)
+    before = optimize._step._cache_size()
+    r = tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), force_limit=800.0, max_steps=4, **kw)
+    assert len(r.history["cost"]) >= 3
+    assert optimize._step._cache_size() == before
+
+
+def test_robust_tuning_lowers_the_mean_cost_over_the_speed_set():
+    speeds = np.array([150.0, 250.0, 350.0]) / 3.6
+    single = tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=306.0, window="crossing")
+    robust = tuning.tune(BOGIE, BRIDGE, single.controller, speeds=speeds, force_limit=306.0, window="crossing")
+    before, after = robust.metrics["before"]["cost"], robust.metrics["after"]["cost"]
+    per_speed = [(round(a["speed_kmh"]), a["objective"], b["objective"])
+                 for a, b in zip(robust.metrics["before"]["entries"], robust.metrics["after"]["entries"])]
+    print(f"mean RMS acceleration over {speeds * 3.6} km/h: single-speed gains {before:.5f}, robust "
+          f"{after:.5f} m/s² ({100 * (1 - after / before):.1f} % lower); per speed {per_speed}")
+    assert after < before * (1 - 1e-3)
+    assert len(robust.metrics["after"]["entries"]) == 3
+
+
+def test_destabilising_start_ends_finite():
+    # Kd = 1e9 N·s/m sampled every 0.1 ms: the discrete loop gain per step is ~60, the rollout
+    # overflows.  The start is backed off, the run ends with finite gains and cost.
+    start = vj.PID(11989.0, 42264.0, 1e9)
+    raw = vj.simulate(BOGIE, BRIDGE, start, speed=SPEED, duration=0.3)
+    assert not np.isfinite(np.asarray(raw.body_acc)).all()
+    r = tuning.tune(BOGIE, BRIDGE, start, speeds=SPEED, force_limit=math.inf, duration=0.3, max_steps=8)
+    assert r.backoffs > 0
+    assert all(np.isfinite(v) for v in r.gains().values())
+    assert np.isfinite(r.metrics["after"]["cost"]) and np.isfinite(r.history["cost"]).all()
+    assert r.controller.force_limit is None
+
+
+def test_adam_rejects_non_finite_steps_and_shrinks():
+    # A learning rate of 20 (a factor e²⁰ per step in the gains) drives the loop unstable: such
+    # steps are rejected, the step multiplier halves, the result stays finite.
+    r = tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=math.inf, duration=0.2,
+                    optimizer="adam", learning_rate=20.0, max_steps=6, rtol=0.0)
+    assert not r.history["accepted"].all()
+    assert np.isfinite(r.history["cost"]).all()
+    assert r.metrics["after"]["cost"] <= r.metrics["before"]["cost"]
+
+
+def test_adam_lowers_the_cost():
+    r = tuning.tune(BOGIE, BRIDGE, vj.Skyhook(c_sky=5000.0), speeds=SPEED, force_limit=500.0, duration=0.4,
+                    optimizer="adam", max_steps=15, rtol=0.0)
+    assert r.metrics["after"]["cost"] < 0.9 * r.metrics["before"]["cost"]
+
+
+def test_bounds_and_per_actuator_gains():
+    r = tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=306.0, duration=0.4,
+                    gains=("kd",), bounds={"kd": (1e4, 2.5e4)}, per_actuator=True, max_steps=10)
+    kd = np.asarray(r.controller.kd)
+    assert kd.shape == (2,) and np.all(kd > 1e4) and np.all(kd < 2.5e4)
+    assert float(r.controller.kp) == 11989.0  # not tuned, unchanged
+
+
+def test_pareto_front_respects_each_limit_and_trades_force_for_comfort():
+    kw = dict(speeds=SPEED, duration=0.4, max_steps=6)
+    seq = tuning.pareto(BOGIE, BRIDGE, vj.paper_pid(), force_limits=[100.0, 400.0], **kw)
+    assert np.all(seq.peak_force <= seq.force_limits * (1 + 1e-12))
+    assert seq.rms_body_acc[1] < seq.rms_body_acc[0]
+    vec = tuning.pareto(BOGIE, BRIDGE, vj.paper_pid(), force_limits=[100.0, 400.0], vectorize=True, **kw)
+    np.testing.assert_allclose(vec.rms_body_acc, seq.rms_body_acc, rtol=1e-3)
+
+
+def test_scenario_grid_perturbs_mass_and_stiffness():
+    grid = tuning.scenario_grid(BOGIE, BRIDGE, body_mass=0.1, stiffness=0.1)
+    assert len(grid) == 5
+    masses = sorted(float(v.body_mass) for v, _ in grid)
+    assert masses[0] == pytest.approx(0.9 * 3040) and masses[-1] == pytest.approx(1.1 * 3040)
+    assert {round(float(b.E) / float(BRIDGE.E), 6) for _, b in grid} == {0.9, 1.0, 1.1}
+
+
+def test_objective_parsing():
+    obj = tuning.parse("rms_body_acc + 1e-5*rms_force")
+    assert obj.terms == (("rms_body_acc", 1.0), ("rms_force", 1e-5))
+    assert tuning.parse("peak_force").units == "N"
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(controller=vj.Passive()), "controller"),
+    (dict(objective="comfort"), "objective term 'comfort'"),
+    (dict(objective="rms_body_acc+x*rms_force"), "weight"),
+    (dict(force_limit=0.0), "force_limit"),
+    (dict(force_limit=-5.0), "force_limit"),
+    (dict(force_limit=None), "force_limit is required"),
+    (dict(tau=-1e-3), "tau"),
+    (dict(speeds=[]), "speeds must not be empty"),
+    (dict(speeds=[80.0, 0.0]), "speeds"),
+    (dict(speeds=-3.0), "speeds"),
+    (dict(max_steps=0), "max_steps"),
+    (dict(optimizer="sgd"), "optimizer"),
+    (dict(reduction="median"), "reduction"),
+    (dict(window="after"), "window"),
+    (dict(window=(0.5, 0.2)), "window"),
+    (dict(gains=("kx",)), "kx"),
+    (dict(bounds={"kp": (1e5, 1e6)}), "strictly inside"),
+    (dict(period=1.5e-4), "period"),
+    (dict(dt=0.1), "dt"),
+    (dict(dt=-1e-4), "dt"),
+    (dict(temperature=0.0), "temperature"),
+    (dict(groups=0), "groups"),
+])
+def test_bad_input_is_refused_before_compiling(monkeypatch, kwargs, match):
+    def boom(*a, **k):
+        raise AssertionError("reached the optimiser")
+    monkeypatch.setattr(optimize, "run", boom)
+    args = dict(controller=vj.paper_pid(), speeds=SPEED, force_limit=500.0)
+    args.update(kwargs)
+    controller = args.pop("controller")
+    with pytest.raises(ValueError, match=match):
+        tuning.tune(BOGIE, BRIDGE, controller, **args)
+
+
+def test_zero_gain_cannot_be_tuned_in_log_space():
+    with pytest.raises(ValueError, match="must be > 0"):
+        tuning.tune(BOGIE, BRIDGE, vj.PID(1e4, 0.0, 2e4), speeds=SPEED, force_limit=500.0)
+
+
+def test_tuning_over_parameter_samples():
+    grid = tuning.scenario_grid(BOGIE, BRIDGE, body_mass=0.1, stiffness=0.1)
+    r = tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=306.0, duration=0.2, max_steps=2,
+                    scenarios=grid, reduction="softmax")
+    entries = r.metrics["after"]["entries"]
+    assert sorted(e["scenario"] for e in entries) == [0, 1, 2, 3, 4]
+    # The heavier body moves less under the same bridge input: the samples are really different.
+    costs = {e["scenario"]: e["objective"] for e in entries}
+    assert len({round(c, 12) for c in costs.values()}) == 5
+    assert r.metrics["after"]["cost"] <= r.metrics["before"]["cost"]
+    assert max(costs.values()) <= r.metrics["after"]["cost"] * 1.5  # a soft maximum near the worst entry

@@ -1,0 +1,152 @@
+"""``results/tuning/``: the paper's gains against tuned gains, written by ``vbi-jax reproduce``.
+
+Cases at 300 km/h on the paper's bogie and bridge (RMS body acceleration over the whole
+record, the paper's metric):
+
+* ``pid_paper_limit``: PID from the paper's gains, limited to the peak force those gains
+  themselves need (measured here, ~343 N over both actuators) — better comfort for the same actuator;
+* ``pid_1kN``, ``skyhook_1kN``: a 1 kN actuator; ``pid_1kN_lag``: the same with a 5 ms
+  first-order actuator lag (the near-rigid hold of the lag-free optimum is no longer available);
+* ``smc_1kN`` (``tanh`` boundary, the controller's model exact) and ``smc_1kN_model_error``
+  (its model's suspension stiffness and damping 20 % high, so the switching term has work to do);
+* ``pid_robust``: PID over a set of speeds from the paper's sweep (the crossing window),
+  starting from ``pid_paper_limit``'s gains, against those single-speed gains;
+* ``pareto``: the comfort-versus-force front of tuned PID over six force limits, with the
+  paper's PID and SMC points.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+import vbi_jax as vj
+from vbi_jax import io, plots
+from vbi_jax.controllers import PAPER_PID_GAINS
+
+from . import report
+from .pareto import pareto
+from .tuner import tune
+
+SPEED = 300 / 3.6
+PARETO_LIMITS = (50.0, 100.0, 200.0, 400.0, 800.0, 1600.0)
+ROBUST_KMH = tuple(np.arange(28.8, 540.0 + 1e-9, 14.4).round(1))
+"""Every fourth speed of the paper's 3.6 km/h sweep (36 speeds): the robust case's set."""
+
+
+def _row(name, result, note: str) -> dict:
+    b, a = result.metrics["before"], result.metrics["after"]
+    return {"case": name, "controller": type(result.controller).__name__,
+            "force_limit_N": result.settings["force_limit_N"], "tau_s": result.settings["tau_s"],
+            "speeds": len(result.settings["speeds_m_s"]), "window": result.settings["window"],
+            "start": report.gains_text(result.start, result.settings["gains"]),
+            "tuned": report.gains_text(result.controller, result.settings["gains"]),
+            "cost_start": b["cost"], "cost_tuned": a["cost"],
+            "improvement_pct": 100 * (1 - a["cost"] / b["cost"]),
+            "peak_force_start_N": b["mean"]["peak_force"], "peak_force_tuned_N": a["mean"]["peak_force"],
+            "evaluations": result.evaluations, "rollouts": result.rollouts, "wall_time_s": result.wall_time,
+            "status": result.status, "note": note}
+
+
+def reproduce_tuning(out: str | Path = "results/tuning", quick: bool = False) -> list[Path]:
+    """Run the cases above and write them to ``out`` (one folder per case, ``pareto.png``,
+    ``summary.json``, ``README.md``).  ``quick``: dt = 4e-4 s, two iterations, four robust speeds and
+    three Pareto limits — a smoke test of the pipeline, not the published numbers."""
+    out = io.ensure_dir(out)
+    veh, br = vj.paper_bogie(), vj.paper_bridge()
+    dt = 4e-4 if quick else 1e-4
+    kw = dict(dt=dt, max_steps=2 if quick else 50)
+    started = time.perf_counter()
+    paper_run = vj.simulate(veh, br, vj.paper_pid(), speed=SPEED, dt=dt)
+    paper_limit = float(np.abs(np.asarray(paper_run.force)).max())
+    smc_run = vj.simulate(veh, br, vj.paper_smc(), speed=SPEED, dt=dt)
+    paths, rows, results = [], [], {}
+
+    def case(name, controller, note, speeds=SPEED, **extra):
+        r = tune(veh, br, controller, speeds=speeds, **kw, **extra)
+        results[name] = r
+        paths.extend(report.write_tune(r, out / name, veh, br, label=f"tuned ({name})",
+                                       reference=vj.paper_pid() if not isinstance(controller, vj.PID) else None))
+        rows.append(_row(name, r, note))
+        return r
+
+    base = case("pid_paper_limit", vj.paper_pid(), "same peak force as the paper's gains",
+                force_limit=paper_limit)
+    case("pid_1kN", vj.paper_pid(), "1 kN actuator", force_limit=1000.0)
+    case("pid_1kN_lag", vj.paper_pid(), "1 kN actuator with a 5 ms first-order lag", force_limit=1000.0, tau=5e-3)
+    case("smc_1kN", vj.paper_smc(boundary="tanh"), "1 kN actuator, tanh boundary layer, exact model",
+         force_limit=1000.0)
+    wrong = dataclasses.replace(veh, k=veh.k * 1.2, c=veh.c * 1.2)
+    case("smc_1kN_model_error", vj.paper_smc(boundary="tanh", model=wrong),
+         "1 kN, tanh, the controller's model has the suspension k and c 20 % high", force_limit=1000.0)
+    case("skyhook_1kN", vj.Skyhook(c_sky=PAPER_PID_GAINS[2]), "1 kN actuator, starts from c_sky = paper Kd",
+         force_limit=1000.0)
+    kmh = np.asarray((150.0, 250.0, 350.0, 450.0) if quick else ROBUST_KMH)
+    case("pid_robust", base.controller, f"{len(kmh)} speeds {kmh[0]:g}-{kmh[-1]:g} km/h, crossing window, "
+         "from pid_paper_limit's gains", speeds=kmh / 3.6, force_limit=paper_limit, window="crossing")
+
+    limits = PARETO_LIMITS[1::2] if quick else PARETO_LIMITS
+    front = pareto(veh, br, vj.paper_pid(), speeds=SPEED, force_limits=limits, **kw)
+    ref = {"paper PID (unlimited)": (paper_limit, float(np.sqrt(np.mean(np.asarray(paper_run.body_acc) ** 2))),
+                                     plots.colour("passive")),
+           "paper SMC, sign (unlimited)": (float(np.abs(np.asarray(smc_run.force)).max()),
+                                           float(np.sqrt(np.mean(np.asarray(smc_run.body_acc) ** 2))),
+                                           plots.colour("smc"))}
+    paths.append(io.save_figure(report.pareto_figure(front, ref, "Tuned PID at 300 km/h: RMS body acceleration "
+                                                                 "against peak actuator force"),
+                                out / "pareto.png"))
+    plots.plt.close("all")
+    summary = {"cases": rows, "pareto": front.to_json(), "paper_pid_peak_force_N": paper_limit,
+               "reference_points": {k: list(v[:2]) for k, v in ref.items()},
+               "wall_time_s": time.perf_counter() - started,
+               "provenance": io.provenance(dt=dt, speed=SPEED, quick=quick, pid_gains=PAPER_PID_GAINS)}
+    paths.append(io.write_json(out / "summary.json", summary))
+    paths.append(io.write_text_atomic(out / "README.md", _readme(rows, front, ref, dt, quick)))
+    return paths
+
+
+def _readme(rows, front, ref, dt, quick) -> str:
+    lines = ["# Paper gains against tuned gains", "",
+             "Generated by `vbi-jax reproduce` (`tuning.reproduce`); do not edit."
+             + (" **Quick mode: smoke-test numbers (dt = 4e-4 s, two iterations).**" if quick else ""), "",
+             f"The paper's bogie and bridge at 300 km/h unless stated, dt = {dt:g} s (control at 1/dt), "
+             "4 modes. Cost: RMS body acceleration r̈₁ over the whole record (crossing + 1 s), the paper's "
+             "comfort metric; for the robust case the mean over its speeds of the RMS over each crossing. "
+             "Gains are tuned by L-BFGS (optax, zoom line search) on the log-gains, through the "
+             "differentiable rollout; the force limit is enforced in the plant by saturation. "
+             "'Evaluations' counts cost-and-gradient evaluations (one forward and one reverse rollout per "
+             "speed each).", "",
+             "| case | limit | start gains | tuned gains | cost start → tuned [m/s²] | peak force start → tuned | "
+             "evaluations | time |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lim = "none" if r["force_limit_N"] is None else f"{r['force_limit_N']:.0f} N"
+        if r["tau_s"]:
+            lim += f", τ = {r['tau_s'] * 1e3:g} ms"
+        lines.append(f"| {r['case']} ({r['note']}) | {lim} | {r['start']} | {r['tuned']} | "
+                     f"{r['cost_start']:.4g} → {r['cost_tuned']:.4g} ({r['improvement_pct']:.1f} % lower) | "
+                     f"{r['peak_force_start_N']:.0f} → {r['peak_force_tuned_N']:.0f} N | {r['evaluations']} | "
+                     f"{r['wall_time_s']:.0f} s |")
+    lines += ["", "## Comfort against force (`pareto.png`)", "",
+              "| force limit [N] | " + " | ".join(front.gains) + " | RMS body acceleration [m/s²] | peak force [N] |",
+              "|---" * (3 + len(front.gains)) + "|"]
+    for i, lim in enumerate(front.force_limits):
+        g = " | ".join(f"{float(np.asarray(front.gains[n][i]).ravel()[0]):.4g}" for n in front.gains)
+        lines.append(f"| {lim:g} | {g} | {front.rms_body_acc[i]:.4g} | {front.peak_force[i]:.0f} |")
+    lines += ["", "Reference points: " + "; ".join(f"{k}: peak force {v[0]:.0f} N, RMS {v[1]:.4g} m/s²"
+                                                  for k, v in ref.items()) + ".", "",
+              "## Reading the numbers", "",
+              "* With no lag and control at 1/dt, a limit above the passive suspension's dynamic force "
+              "(~700 N here) lets the optimum hold the body almost rigidly (very large Kd); the 5 ms-lag case "
+              "shows what a realistic actuator leaves. The tuned gains are only as physical as the actuator "
+              "model they were tuned against.",
+              "* SMC with MODEL.md's exact equivalent control cancels the suspension force; tuning then "
+              "drives α and k towards zero and the residual acceleration is numerical: the number says "
+              "the model is exact, not that such a controller exists. With a 20 % error in the controller's "
+              "suspension model the switching gain and the surface slope matter, and the tuned values are "
+              "meaningful.",
+              "* Robust tuning starts from the single-speed gains, so its 'start' column is those gains "
+              "evaluated over the speed set: the improvement is what robustness buys over the speed range.", ""]
+    return "\n".join(lines)
