@@ -4,7 +4,11 @@ import doctest
 import pathlib
 import re
 
+import numpy as np
+import pytest
+
 import vbi_jax
+import vbi_jax as vj
 
 
 def test_docstring_examples():
@@ -32,6 +36,12 @@ def test_readme_tuning_example_runs():
     blocks = re.findall(r"```python\n(.*?)```", text, re.S)
     namespace: dict = {}
     exec(compile(blocks[0] + blocks[1], "README.md", "exec"), namespace)
-    r = namespace["r"]
-    assert r.metrics["after"]["cost"] < 0.2 * r.metrics["before"]["cost"]
-    assert float(abs(namespace["tuned"].force).max()) <= 1000.0
+    # The evidence: with a 1 kN limit, tuned PID has >= 80 % lower RMS body acceleration than
+    # the paper's PID (whose peak force, ~343 N, never reaches the limit, so "before" is the paper's run).
+    r, tuned = namespace["r"], namespace["tuned"]
+    paper = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speed=300 / 3.6)
+    rms = [float(np.sqrt(np.mean(np.asarray(t.body_acc) ** 2))) for t in (paper, tuned)]
+    print(f"1 kN: {rms[0]:.5f} -> {rms[1]:.3g} m/s² ({100 * (1 - rms[1] / rms[0]):.2f} % lower); {r.gains()}")
+    assert r.metrics["before"]["cost"] == pytest.approx(rms[0], rel=1e-12)
+    assert rms[1] <= 0.2 * rms[0]
+    assert float(abs(tuned.force).max()) <= 1000.0

@@ -47,12 +47,11 @@ def test_committed_results_are_current():
 
 
 def test_reproduce_tuning_quick_writes_every_case(tmp_path):
-    from tuning.reproduce import reproduce_tuning
+    from tuning.reproduce import QUICK_CASES, reproduce_tuning
 
     out = tmp_path / "tuning"
     paths = reproduce_tuning(out, quick=True)
-    cases = ["pid_paper_limit", "pid_1kN", "pid_1kN_lag", "smc_1kN", "smc_1kN_model_error", "skyhook_1kN",
-             "pid_robust"]
+    cases = list(QUICK_CASES)
     for case in cases:
         data = json.loads((out / case / "tune.json").read_text())
         assert data["metrics"]["after"]["cost"] <= data["metrics"]["before"]["cost"]

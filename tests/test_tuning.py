@@ -110,13 +110,8 @@ def test_tuned_pid_beats_paper_gains_at_their_own_peak_force(paper_pid_run):
     json.dumps(result.to_json(), allow_nan=False)
 
 
-def test_one_kilonewton_tuning_cuts_rms_acceleration_by_80_percent(paper_pid_run):
-    result = tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=1000.0)
-    tuned = vj.simulate(BOGIE, BRIDGE, result.controller, speed=SPEED)
-    paper, after = rms_acc(paper_pid_run), rms_acc(tuned)
-    print(f"1 kN: {paper:.5f} -> {after:.3g} m/s² ({100 * (1 - after / paper):.2f} % lower); {result.gains()}")
-    assert after <= 0.2 * paper
-    assert float(jnp.abs(tuned.force).max()) <= 1000.0
+# With a 1 kN limit, tuned PID reaches >= 80 % lower RMS body acceleration than the paper's PID: that
+# evidence is the README's tuning example, run and checked by tests/test_docs.py (the same tuning run).
 
 
 def test_step_compiles_once_across_iterations_and_force_limits():

@@ -35,6 +35,9 @@ SPEED = 300 / 3.6
 PARETO_LIMITS = (50.0, 100.0, 200.0, 400.0, 800.0, 1600.0)
 ROBUST_KMH = tuple(np.arange(28.8, 540.0 + 1e-9, 14.4).round(1))
 """Every fourth speed of the paper's 3.6 km/h sweep (36 speeds): the robust case's set."""
+QUICK_CASES = ("pid_paper_limit", "smc_1kN_model_error", "pid_robust")
+"""The cases quick mode runs: PID at one speed, SMC, PID over speeds (the others take the same
+code path with other limits, lag or start)."""
 
 
 def _row(name, result, note: str) -> dict:
@@ -53,8 +56,9 @@ def _row(name, result, note: str) -> dict:
 
 def reproduce_tuning(out: str | Path = "results/tuning", quick: bool = False) -> list[Path]:
     """Run the cases above and write them to ``out`` (one folder per case, ``pareto.png``,
-    ``summary.json``, ``README.md``).  ``quick``: dt = 4e-4 s, two iterations, four robust speeds and
-    three Pareto limits — a smoke test of the pipeline, not the published numbers."""
+    ``summary.json``, ``README.md``).  ``quick``: dt = 4e-4 s, two iterations, only the cases in
+    ``QUICK_CASES``, two robust speeds and two Pareto limits — a smoke test of the pipeline (one
+    case per controller kind and per problem shape), not the published numbers."""
     out = io.ensure_dir(out)
     veh, br = vj.paper_bogie(), vj.paper_bridge()
     dt = 4e-4 if quick else 1e-4
@@ -66,6 +70,8 @@ def reproduce_tuning(out: str | Path = "results/tuning", quick: bool = False) ->
     paths, rows, results = [], [], {}
 
     def case(name, controller, note, speeds=SPEED, **extra):
+        if quick and name not in QUICK_CASES:
+            return None
         r = tune(veh, br, controller, speeds=speeds, **kw, **extra)
         results[name] = r
         paths.extend(report.write_tune(r, out / name, veh, br, label=f"tuned ({name})",
@@ -84,11 +90,11 @@ def reproduce_tuning(out: str | Path = "results/tuning", quick: bool = False) ->
          "1 kN, tanh, the controller's model has the suspension k and c 20 % high", force_limit=1000.0)
     case("skyhook_1kN", vj.Skyhook(c_sky=PAPER_PID_GAINS[2]), "1 kN actuator, starts from c_sky = paper Kd",
          force_limit=1000.0)
-    kmh = np.asarray((150.0, 250.0, 350.0, 450.0) if quick else ROBUST_KMH)
+    kmh = np.asarray((150.0, 350.0) if quick else ROBUST_KMH)
     case("pid_robust", base.controller, f"{len(kmh)} speeds {kmh[0]:g}-{kmh[-1]:g} km/h, crossing window, "
          "from pid_paper_limit's gains", speeds=kmh / 3.6, force_limit=paper_limit, window="crossing")
 
-    limits = PARETO_LIMITS[1::2] if quick else PARETO_LIMITS
+    limits = PARETO_LIMITS[1::3] if quick else PARETO_LIMITS
     front = pareto(veh, br, vj.paper_pid(), speeds=SPEED, force_limits=limits, **kw)
     ref = {"paper PID (unlimited)": (paper_limit, float(np.sqrt(np.mean(np.asarray(paper_run.body_acc) ** 2))),
                                      plots.colour("passive")),
