@@ -49,8 +49,8 @@ def nelder_mead(per_actuator: bool) -> None:
     import jax.numpy as jnp
     from scipy.optimize import minimize
 
-    import vbi_jax as vj
     import tuning
+    import vbi_jax as vj
     from tuning import problem
     from tuning.tuner import prepare
 
@@ -101,8 +101,8 @@ def nelder_mead(per_actuator: bool) -> None:
 
 
 def robust() -> None:
-    import vbi_jax as vj
     import tuning
+    import vbi_jax as vj
 
     kmh = np.arange(28.8, 540.0 + 1e-9, 3.6)
     for groups in (3,):
@@ -116,8 +116,8 @@ def robust() -> None:
 
 
 def pareto() -> None:
-    import vbi_jax as vj
     import tuning
+    import vbi_jax as vj
 
     limits = [50.0, 100.0, 200.0, 400.0, 800.0, 1600.0]
     for vectorize in (False, True):

@@ -72,6 +72,7 @@ def test_committed_tuning_results_are_current():
     import pathlib
 
     import numpy as np
+
     import vbi_jax as vj
 
     path = pathlib.Path(__file__).resolve().parents[1] / "results" / "tuning" / "summary.json"

@@ -29,8 +29,8 @@ from vbi_jax.simulate import MAX_MODES
 
 from . import objectives as obj
 from . import optimize, problem
-from .gains import UNITS as GAIN_UNITS
 from .gains import TUNABLE, GainSpace, gain_space
+from .gains import UNITS as GAIN_UNITS
 
 METRIC_NAMES = tuple(obj.TERMS)
 
@@ -310,7 +310,7 @@ def tune(vehicle, bridge, controller, *, speeds, objective=obj.DEFAULT, window="
         prep = prep._replace(template=dataclasses.replace(prep.template, force_limit=None))
     before, after = evaluate(prep, theta0), evaluate(prep, theta)
     gains_hist = {}
-    for i, name in enumerate(prep.space.names):
+    for name in prep.space.names:
         vals = np.stack([np.asarray(prep.space.values(jnp.asarray(th))[name]) for th in out.history["theta"][:, 0]])
         gains_hist[name] = vals
     history = {"cost": out.history["cost"][:, 0], "grad_norm": out.history["grad_norm"][:, 0],

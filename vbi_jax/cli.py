@@ -244,8 +244,8 @@ def cmd_tune(args) -> int:
 
     import numpy as np
 
-    import vbi_jax as vj
     import tuning
+    import vbi_jax as vj
     from tuning import report
     from vbi_jax._validate import check_positive
 

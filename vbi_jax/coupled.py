@@ -18,8 +18,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from .bridge import ModalProperties, modal_properties, wavenumbers
 from ._pytree import pytree_dataclass, static_field
+from .bridge import ModalProperties, modal_properties, wavenumbers
 from .params import Bridge, Vehicle
 
 

@@ -22,8 +22,8 @@ from . import controllers as ctl
 from ._validate import check_int, check_positive, check_real, is_concrete
 from .bridge import deflection
 from .coupled import build_system, evaluate, geometry_fast, observe, pack_geometry, unpack_geometry, vector_field
-from .metrics import peak
 from .integrate import rk4
+from .metrics import peak
 from .params import Bridge, Vehicle
 
 RK4_STABILITY_LIMIT = 2.78
