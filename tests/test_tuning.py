@@ -89,7 +89,7 @@ def rms_acc(traj):
 
 
 def test_tuned_pid_beats_paper_gains_at_their_own_peak_force(paper_pid_run):
-    limit = float(jnp.abs(paper_pid_run.force).max())  # the paper's gains, measured here: ~306 N
+    limit = float(jnp.abs(paper_pid_run.force).max())  # the paper's gains, measured here: ~343 N
     result = tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=limit)
     tuned = vj.simulate(BOGIE, BRIDGE, result.controller, speed=SPEED)
     paper, after = rms_acc(paper_pid_run), rms_acc(tuned)
