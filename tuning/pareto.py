@@ -54,8 +54,9 @@ def pareto(vehicle, bridge, controller, *, speeds, force_limits, max_steps: int 
     gains, optimizer, …).  ``vectorize``: run the members as one ``jax.vmap``-ed batch (one compiled
     step for all; on an accelerator the batch runs side by side) instead of one after the other
     (the same compiled step reused, the limit being traced data).  On this project's 2-core CPU the
-    sequential loop was measured ~6× faster for L-BFGS: the batched line searches run in lockstep
-    until the slowest member's has finished (``benchmarks/tuning.py``).
+    sequential loop was measured ~3.6× faster for L-BFGS (56 s against 202 s for six limits): the
+    batched line searches run in lockstep until the slowest member's has finished
+    (``benchmarks/tune_gains.py --pareto``).
     Returns a :class:`ParetoResult`; plot it with :func:`tuning.report.pareto_figure`.
     """
     start = time.perf_counter()

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import os
+import sys
 from contextlib import contextmanager
 
 import matplotlib
 
-matplotlib.use("Agg", force=False)
+if "ipykernel" not in sys.modules and "MPLBACKEND" not in os.environ:
+    matplotlib.use("Agg", force=False)  # files only; a notebook keeps its inline backend
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
