@@ -103,16 +103,17 @@ def nelder_mead(per_actuator: bool) -> None:
 def robust() -> None:
     import tuning
     import vbi_jax as vj
+    from vbi_jax.reproduce import PAPER_SWEEP_KMH
 
-    kmh = np.arange(28.8, 540.0 + 1e-9, 3.6)
-    for groups in (3,):
-        t = time.perf_counter()
-        r = tuning.tune(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speeds=kmh / 3.6, force_limit=306.0,
-                        groups=groups, max_steps=30, window="crossing", progress=True)
-        print(f"robust over {len(kmh)} speeds (crossing window), {groups} groups: {time.perf_counter() - t:.1f} s "
-              f"(first step {r.compile_time:.1f} s), {r.evaluations} evaluations = {r.rollouts} rollouts, "
-              f"{r.status}; mean RMS acc {r.metrics['before']['cost']:.5f} -> {r.metrics['after']['cost']:.5f} m/s²; "
-              f"{r.gains()}")
+    lo, hi, step = PAPER_SWEEP_KMH
+    kmh, groups = np.arange(lo, hi + 1e-9, step), 3
+    t = time.perf_counter()
+    r = tuning.tune(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speeds=kmh / 3.6, force_limit=306.0,
+                    groups=groups, max_steps=30, window="crossing", progress=True)
+    print(f"robust over {len(kmh)} speeds (crossing window), {groups} groups: {time.perf_counter() - t:.1f} s "
+          f"(first step {r.compile_time:.1f} s), {r.evaluations} evaluations = {r.rollouts} rollouts, "
+          f"{r.status}; mean RMS acc {r.metrics['before']['cost']:.5f} -> {r.metrics['after']['cost']:.5f} m/s²; "
+          f"{r.gains()}")
 
 
 def pareto() -> None:

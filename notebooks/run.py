@@ -41,6 +41,8 @@ def execute(path: Path, *, quick: bool, out: Path | None = None, timeout: int = 
     import nbformat
     from nbclient import NotebookClient
 
+    from vbi_jax import io
+
     if out is None and quick:
         raise ValueError("a quick run must not overwrite the committed notebook: give out")
     nb = nbformat.read(path, as_version=4)
@@ -64,10 +66,8 @@ def execute(path: Path, *, quick: bool, out: Path | None = None, timeout: int = 
         first.source = RUN_TIME.sub(stamp, first.source)
     nb.metadata["vbi_jax"] = {"quick": quick, "wall_time_s": round(seconds, 1)}
     target = (out / path.name) if out is not None else path
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(f".{target.name}.tmp")
-    nbformat.write(nb, tmp)
-    os.replace(tmp, target)
+    io.ensure_dir(target.parent)
+    io.write_text_atomic(target, nbformat.writes(nb))
     return target, seconds
 
 

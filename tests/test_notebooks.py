@@ -20,8 +20,9 @@ def test_the_three_studies_are_there():
 @pytest.mark.parametrize("path", PATHS, ids=IDS)
 def test_notebook_runs_in_quick_mode(path, tmp_path):
     # nbclient raises CellExecutionError on the first cell that fails.
+    import nbformat
+
     saved, _ = runner.execute(path, quick=True, out=tmp_path)
-    nbformat = pytest.importorskip("nbformat")
     nb = nbformat.read(saved, as_version=4)
     assert nb.metadata["vbi_jax"]["quick"] is True
     assert any(o.get("data", {}).get("image/png") for c in nb.cells if c.cell_type == "code" for o in c.outputs)

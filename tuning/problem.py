@@ -24,10 +24,10 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 import vbi_jax as vj
-from vbi_jax.simulate import _rollout_core, plan_run
+from vbi_jax.simulate import _rollout_core, default_duration, plan_run
+from vbi_jax.sweep import group_by_length
 
 from . import objectives as obj
 from .gains import GainSpace
@@ -82,16 +82,21 @@ class Entry(NamedTuple):
     window: tuple[float, float]
 
 
-def entry_window(window, vehicle, bridge, speed, n_steps, dt) -> tuple[float, float]:
-    """``window`` (``"record"``, ``"crossing"`` or ``(t0, t1)`` [s]) for one entry, cut at its last sample."""
-    last = (n_steps - 0.5) * dt
+def window_bounds(window, vehicle, bridge, speed) -> tuple[float, float]:
+    """``window`` (``"record"``, ``"crossing"`` or ``(t0, t1)`` [s]) for one entry, before it is cut
+    at the record's end (``"record"``: ``(0, inf)``)."""
     if window == "record":
-        t0, t1 = 0.0, last
-    elif window == "crossing":
-        t0, t1 = 0.0, float((bridge.L + float(vehicle.spread)) / speed)
-    else:
-        t0, t1 = (float(w) for w in window)
-    return t0, min(t1, last)
+        return 0.0, float("inf")
+    if window == "crossing":
+        return 0.0, float((bridge.L + float(vehicle.spread)) / speed)
+    t0, t1 = (float(w) for w in window)
+    return t0, t1
+
+
+def entry_window(window, vehicle, bridge, speed, n_steps, dt) -> tuple[float, float]:
+    """:func:`window_bounds` cut at the entry's last sample (``n_steps`` samples of ``dt``)."""
+    t0, t1 = window_bounds(window, vehicle, bridge, speed)
+    return t0, min(t1, (n_steps - 0.5) * dt)
 
 
 def make_entries(scenarios, controller, speeds, *, dt, duration, n_modes, window) -> tuple[list[Entry], int]:
@@ -103,8 +108,10 @@ def make_entries(scenarios, controller, speeds, *, dt, duration, n_modes, window
             run_for = duration
             if duration is None and window != "record":
                 # The system is causal: nothing after the window's end changes the samples inside it,
-                # so the rollout stops there (the crossing window: when the last axle leaves).
-                run_for = entry_window(window, vehicle, bridge, speed, 1 << 62, dt)[1] + float(dt)
+                # so the rollout stops there (the crossing window: when the last axle leaves), or at the
+                # end of vj.simulate's default record if the window reaches beyond it.
+                run_for = min(window_bounds(window, vehicle, bridge, speed)[1] + float(dt),
+                              default_duration(vehicle, bridge, speed))
             plan = plan_run(vehicle, bridge, controller, speed=speed, dt=dt, duration=run_for, n_modes=n_modes)
             m_period = plan.m_period
             w = entry_window(window, vehicle, bridge, speed, plan.n_steps, dt)
@@ -116,32 +123,9 @@ def make_entries(scenarios, controller, speeds, *, dt, duration, n_modes, window
 
 
 def group_entries(entries: list[Entry], groups: int) -> list[list[Entry]]:
-    """Sort by length and split into at most ``groups`` contiguous groups, choosing the boundaries
-    that minimise the padded work Σ_g (entries in g) × (longest in g) (dynamic programming; equal
-    counts above 2000 entries).  Each group is one vmapped rollout of its longest entry's steps."""
-    order = sorted(entries, key=lambda e: e.n_steps)
-    n = [e.n_steps for e in order]
-    E, G = len(order), max(1, min(groups, len(order)))
-    if E > 2000:
-        bounds = np.linspace(0, E, G + 1).round().astype(int).tolist()
-    else:
-        inf = float("inf")
-        best = [[inf] * (E + 1) for _ in range(G + 1)]
-        cut = [[0] * (E + 1) for _ in range(G + 1)]
-        best[0][0] = 0.0
-        for g in range(1, G + 1):
-            for i in range(1, E + 1):
-                for j in range(g - 1, i):
-                    c = best[g - 1][j] + (i - j) * n[i - 1]
-                    if c < best[g][i]:
-                        best[g][i], cut[g][i] = c, j
-        g = min(range(1, G + 1), key=lambda k: (best[k][E], k))  # fewest groups among the cheapest
-        bounds, i = [E], E
-        for k in range(g, 0, -1):
-            i = cut[k][i]
-            bounds.append(i)
-        bounds = bounds[::-1]
-    return [order[a:b] for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+    """At most ``groups`` groups of entries of similar length (:func:`vbi_jax.sweep.group_by_length`:
+    least padded work).  Each group is one vmapped rollout of its longest entry's steps."""
+    return [[entries[i] for i in idx] for idx in group_by_length([e.n_steps for e in entries], groups)]
 
 
 def build(entries: list[Entry], grouped: list[list[Entry]], template, space: GainSpace, objective, *, dt,

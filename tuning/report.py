@@ -11,6 +11,7 @@ from vbi_jax import io, plots
 from vbi_jax.plots import plt
 
 from .gains import UNITS as GAIN_UNITS
+from .tuner import default_groups
 
 
 def convergence_figure(result, title: str | None = None):
@@ -115,7 +116,7 @@ def write_tune(result, out, vehicle, bridge, *, reference=None, label: str = "tu
     if len(s["speeds_m_s"]) > 1:
         speeds = np.asarray(s["speeds_m_s"])
         kmh = speeds * 3.6
-        kw = dict(dt=s["dt_s"], n_modes=s["n_modes"], groups=1 if len(speeds) <= 8 else 4)
+        kw = dict(dt=s["dt_s"], n_modes=s["n_modes"], groups=default_groups(len(speeds)))
         curves = {"start gains": (vj.sweep(vehicle, bridge, result.start, speeds, **kw), "#7f7f7f"),
                   label: (vj.sweep(vehicle, bridge, result.controller, speeds, **kw), plots.colour("pid"))}
         if reference is not None:

@@ -26,14 +26,14 @@ import numpy as np
 import vbi_jax as vj
 from vbi_jax import io, plots
 from vbi_jax.controllers import PAPER_PID_GAINS
+from vbi_jax.reproduce import PAPER_SWEEP_KMH, SPEED
 
 from . import report
 from .pareto import pareto
 from .tuner import tune
 
-SPEED = 300 / 3.6
 PARETO_LIMITS = (50.0, 100.0, 200.0, 400.0, 800.0, 1600.0)
-ROBUST_KMH = tuple(np.arange(28.8, 540.0 + 1e-9, 14.4).round(1))
+ROBUST_KMH = tuple(np.arange(PAPER_SWEEP_KMH[0], PAPER_SWEEP_KMH[1] + 1e-9, 4 * PAPER_SWEEP_KMH[2]).round(1))
 """Every fourth speed of the paper's 3.6 km/h sweep (36 speeds): the robust case's set."""
 QUICK_CASES = ("pid_paper_limit", "smc_1kN_model_error", "pid_robust")
 """The cases quick mode runs: PID at one speed, SMC, PID over speeds (the others take the same
@@ -64,16 +64,15 @@ def reproduce_tuning(out: str | Path = "results/tuning", quick: bool = False) ->
     dt = 4e-4 if quick else 1e-4
     kw = dict(dt=dt, max_steps=2 if quick else 50)
     started = time.perf_counter()
-    paper_run = vj.simulate(veh, br, vj.paper_pid(), speed=SPEED, dt=dt)
-    paper_limit = float(np.abs(np.asarray(paper_run.force)).max())
-    smc_run = vj.simulate(veh, br, vj.paper_smc(), speed=SPEED, dt=dt)
-    paths, rows, results = [], [], {}
+    paper_run = vj.summary(vj.simulate(veh, br, vj.paper_pid(), speed=SPEED, dt=dt))
+    smc_run = vj.summary(vj.simulate(veh, br, vj.paper_smc(), speed=SPEED, dt=dt))
+    paper_limit = max(paper_run["max_force"])
+    paths, rows = [], []
 
     def case(name, controller, note, speeds=SPEED, **extra):
         if quick and name not in QUICK_CASES:
             return None
         r = tune(veh, br, controller, speeds=speeds, **kw, **extra)
-        results[name] = r
         paths.extend(report.write_tune(r, out / name, veh, br, label=f"tuned ({name})",
                                        reference=vj.paper_pid() if not isinstance(controller, vj.PID) else None))
         rows.append(_row(name, r, note))
@@ -96,11 +95,8 @@ def reproduce_tuning(out: str | Path = "results/tuning", quick: bool = False) ->
 
     limits = PARETO_LIMITS[1::3] if quick else PARETO_LIMITS
     front = pareto(veh, br, vj.paper_pid(), speeds=SPEED, force_limits=limits, **kw)
-    ref = {"paper PID (unlimited)": (paper_limit, float(np.sqrt(np.mean(np.asarray(paper_run.body_acc) ** 2))),
-                                     plots.colour("passive")),
-           "paper SMC, sign (unlimited)": (float(np.abs(np.asarray(smc_run.force)).max()),
-                                           float(np.sqrt(np.mean(np.asarray(smc_run.body_acc) ** 2))),
-                                           plots.colour("smc"))}
+    ref = {"paper PID (unlimited)": (paper_limit, paper_run["rms_body_acc"], plots.colour("passive")),
+           "paper SMC, sign (unlimited)": (max(smc_run["max_force"]), smc_run["rms_body_acc"], plots.colour("smc"))}
     paths.append(io.save_figure(report.pareto_figure(front, ref, "Tuned PID at 300 km/h: RMS body acceleration "
                                                                  "against peak actuator force"),
                                 out / "pareto.png"))

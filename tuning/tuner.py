@@ -109,6 +109,11 @@ def actuator_bandwidth(tau: float, period: float | None, dt: float) -> dict:
             "bandwidth_hz": nyquist if corner is None else min(corner, nyquist)}
 
 
+def default_groups(n_entries: int) -> int:
+    """Compiled groups of entries when none is asked for: one up to 8 entries, else 4."""
+    return 1 if n_entries <= 8 else 4
+
+
 def _speeds(speeds) -> list[float]:
     arr = np.atleast_1d(np.asarray(speeds, dtype=float)) if not isinstance(speeds, (str, bytes)) else None
     if arr is None or arr.ndim != 1:
@@ -199,7 +204,7 @@ def prepare(vehicle, bridge, controller, *, speeds, objective=obj.DEFAULT, windo
     if len({jax.tree_util.tree_structure(e.vehicle) for e in entries}) > 1:
         raise ValueError("scenarios must share one vehicle structure (body DOFs and axle count)")
     if groups is None:
-        groups = 1 if len(entries) <= 8 else 4
+        groups = default_groups(len(entries))
     groups = check_int("groups", groups, lower=1, upper=max(1, len(entries)))
     grouped = problem.group_entries(entries, groups)
     data, structure = problem.build(entries, grouped, template, space, objective, dt=dt, m_period=m_period,

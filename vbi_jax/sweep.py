@@ -130,6 +130,39 @@ class _Progress:
             sys.stderr.flush()
 
 
+def group_by_length(n_steps, groups: int) -> list[np.ndarray]:
+    """Split entries into at most ``groups`` groups of similar length, one compiled rollout each.
+
+    Sorts the entries by ``n_steps`` and chooses the contiguous boundaries that minimise the padded
+    work Σ_g (entries in g) × (longest in g) (dynamic programming, O(groups · n²); equal counts above
+    20 000 entries).  Among equally cheap splits the one with the fewest groups is taken.  Returns the
+    entries' indices, one array per group, shortest group first.
+    """
+    n_steps = np.asarray(n_steps)
+    order = np.argsort(n_steps, kind="stable")
+    n = n_steps[order].astype(float)
+    E, G = len(order), max(1, min(int(groups), len(order)))
+    if E > 20_000:
+        return [g for g in np.array_split(order, G) if g.size]
+    best = np.full((G + 1, E + 1), np.inf)
+    cut = np.zeros((G + 1, E + 1), dtype=int)
+    best[0, 0] = 0.0
+    j = np.arange(E + 1)
+    for g in range(1, G + 1):
+        for i in range(g, E + 1):
+            # the last group holds entries j..i-1 (g-1 <= j < i); its rollout is n[i-1] steps long
+            c = best[g - 1, g - 1:i] + (i - j[g - 1:i]) * n[i - 1]
+            k = int(np.argmin(c))
+            best[g, i], cut[g, i] = c[k], g - 1 + k
+    g = min(range(1, G + 1), key=lambda k: (best[k, E], k))
+    bounds, i = [E], E
+    for k in range(g, 0, -1):
+        i = int(cut[k, i])
+        bounds.append(i)
+    bounds = bounds[::-1]
+    return [order[a:b] for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+
+
 def _entries(vehicle, bridge, controller, speeds):
     """Batch length and per-entry accessors; ``speeds`` broadcast against any :class:`Batch`."""
     sizes = {x.size for x in (vehicle, bridge, controller) if isinstance(x, Batch)}
@@ -254,8 +287,7 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, dt: float = 1e-4, du
         raise ValueError("devices must name at least one JAX device")
     mesh = Mesh(np.asarray(devices), ("batch",)) if len(devices) > 1 else None
 
-    order = np.argsort(n_valid, kind="stable")
-    group_ids = np.array_split(order, min(groups, n))
+    group_ids = group_by_length(n_valid, groups)
     out: dict[str, list] = {}
     hist = [] if histories else None
     done = 0
