@@ -247,3 +247,15 @@ def test_tuning_over_parameter_samples():
     assert len({round(c, 12) for c in costs.values()}) == 5
     assert r.metrics["after"]["cost"] <= r.metrics["before"]["cost"]
     assert max(costs.values()) <= r.metrics["after"]["cost"] * 1.5  # a soft maximum near the worst entry
+
+
+def test_a_window_past_the_record_keeps_the_simulators_record_length():
+    # A (t0, t1) window with no duration runs the rollout to t1 (causality), but never past the
+    # record vj.simulate would run; the crossing window stops when the last axle leaves.
+    sim_steps = vj.simulate(BOGIE, BRIDGE, speed=SPEED, dt=4e-4).t.shape[0]
+    long = prepare(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=500.0, dt=4e-4, window=(0.1, 50.0))
+    assert [e.n_steps for e in long.order] == [sim_steps]
+    crossing = prepare(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=500.0, dt=4e-4, window="crossing")
+    exit_time = (float(BRIDGE.L) + float(BOGIE.spread)) / SPEED
+    assert crossing.order[0].n_steps < sim_steps
+    assert (crossing.order[0].n_steps - 1) * 4e-4 >= exit_time
