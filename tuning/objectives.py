@@ -13,6 +13,8 @@ in SI units:
 ``rms_force``        RMS applied actuator force over all actuators           N
 ``peak_force``       max |U_j| over all actuators                            N
 ``stroke``           max |b_j − z_j|: suspension stroke about equilibrium    m
+``rms_body_acc_wk``  RMS of r̈₁ weighted by ISO 2631-1 Wk (comfort)          m/s²
+``rms_body_acc_wb``  RMS of r̈₁ weighted by EN 12299 Wb (railway comfort)     m/s²
 ``force_excess``     mean ((|D_j| − U_max)₊ / U_max)²: how far the raw demand
                      D exceeds the force limit (the smooth penalty)           —
 ===================  =====================================================  =======
@@ -32,6 +34,8 @@ import math
 from typing import Any, Callable, NamedTuple
 
 import jax.numpy as jnp
+
+from vbi_jax import comfort
 
 
 def _inside(t, window):
@@ -89,6 +93,21 @@ def stroke(traj, window):
     return _peak(traj.point_disp - traj.wheel_disp, traj.t, window)
 
 
+def _weighted_rms_body_acc(traj, window, name):
+    # The weighting filter runs over the whole record from rest, then the window is applied.
+    return _rms(comfort.weight(traj.body_acc, traj.t[1] - traj.t[0], name), traj.t, window)
+
+
+def rms_body_acc_wk(traj, window):
+    """RMS body bounce acceleration [m/s²] weighted by ISO 2631-1 ``Wk`` (:mod:`vbi_jax.comfort`)."""
+    return _weighted_rms_body_acc(traj, window, "Wk")
+
+
+def rms_body_acc_wb(traj, window):
+    """RMS body bounce acceleration [m/s²] weighted by EN 12299 ``Wb`` (:mod:`vbi_jax.comfort`)."""
+    return _weighted_rms_body_acc(traj, window, "Wb")
+
+
 def force_excess(traj, window, force_limit):
     """Mean over ``window`` and actuators of ``((|D| − U_max)₊ / U_max)²`` (dimensionless), with
     ``D`` the controller's demand before saturation: zero while the actuator never saturates,
@@ -106,11 +125,13 @@ TERMS: dict[str, Callable[[Any, Any], Any]] = {
     "rms_force": rms_force,
     "peak_force": peak_force,
     "stroke": stroke,
+    "rms_body_acc_wk": rms_body_acc_wk,
+    "rms_body_acc_wb": rms_body_acc_wb,
 }
 """The objective terms by name (``force_excess`` is the penalty, applied through ``tune(penalty=...)``)."""
 
 UNITS = {"rms_body_acc": "m/s²", "peak_body_acc": "m/s²", "rms_body_disp": "m", "peak_body_disp": "m",
-         "rms_force": "N", "peak_force": "N", "stroke": "m"}
+         "rms_force": "N", "peak_force": "N", "stroke": "m", "rms_body_acc_wk": "m/s²", "rms_body_acc_wb": "m/s²"}
 
 
 class Objective(NamedTuple):

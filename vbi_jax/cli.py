@@ -92,7 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--boundary", choices=("tanh", "sat", "sign"), default="tanh", help="SMC switching function")
     t.add_argument("--objective", default="rms_body_acc",
                    help="term or weighted sum, e.g. 'rms_body_acc+1e-5*rms_force' (terms: rms_body_acc, "
-                        "peak_body_acc, rms_body_disp, peak_body_disp, rms_force, peak_force, stroke)")
+                        "peak_body_acc, rms_body_disp, peak_body_disp, rms_force, peak_force, stroke, rms_body_acc_wk (ISO 2631-1 "
+                        "Wk-weighted), rms_body_acc_wb (EN 12299 Wb-weighted))")
     t.add_argument("--window", choices=("record", "crossing"), default="record",
                    help="samples the objective is taken over: the whole record (crossing + 1 s) or the crossing")
     t.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs")
