@@ -1,0 +1,193 @@
+"""Vertical track (or road) irregularity: target spectra and seeded profile samples.
+
+Conventions.  Distance ``x`` [m]; wavenumber ``Ω = 2π/λ`` [rad/m]; every spectral density
+here is **one-sided in Ω**, ``S(Ω)`` [m²/(rad/m)], so that the profile's variance is
+``σ² = ∫₀^∞ S(Ω) dΩ``.  (A spectrum given per cycle/m, ``G(n)`` with ``n = Ω/2π``, converts as
+``S(Ω) = G(Ω/2π)/2π``; a two-sided one doubles.)
+
+Spectra:
+
+* :func:`german` — the German high-speed spectra, ``S = A_v Ω_c² / ((Ω² + Ω_r²)(Ω² + Ω_c²))``,
+  ``Ω_c = 0.8246``, ``Ω_r = 0.0206`` rad/m, ``A_v = 4.032e-7`` (low interference) and
+  ``1.080e-6`` m·rad (high);
+* :func:`fra` — the US FRA classes 1–6, ``S = k A_v Ω_c² / (Ω² (Ω² + Ω_c²))`` with ``k = 0.25``,
+  ``Ω_c = 0.8245`` rad/m and ``A_v`` in cm²·rad/m (converted to SI here), defined for wavelengths
+  1.524–304.8 m;
+* :func:`iso8608` — ISO 8608 classes A–H, ``G(n) = G(n₀)(n/n₀)⁻²`` per cycle/m with ``n₀ = 0.1``
+  cycle/m and ``G(n₀) = 16·4^k × 10⁻⁶`` m³ for class k = 0 (A) … 7 (H) (the classes' geometric means).
+
+Samples (:func:`sample`) use the spectral representation ``r(x) = Σ_k a_k cos(Ω_k x + φ_k)`` with
+``a_k = √(2 S(Ω_k) ΔΩ)`` on an even grid of wavenumbers over a band and seeded uniform phases: the
+sample has the target variance exactly and its periodogram equals the target at the grid's
+wavenumbers.  A :class:`Profile` (a pytree of the three arrays) evaluates ``r``, ``r'`` and ``r''``
+in closed form at any ``x`` (:func:`evaluate`), which is what a wheel following the rail at speed
+``v`` needs (``ż ⊃ v r'``, ``z̈ ⊃ v² r''``).  Deterministic profiles — :func:`sine`, :func:`step`,
+:func:`ramp` and :func:`from_samples` (e.g. a measured profile from a CSV file,
+:func:`read_csv`) — are Profiles too.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+GERMAN = {"low": 4.032e-7, "high": 1.080e-6}
+"""German high-speed spectra: ``A_v`` [m·rad] by interference level."""
+GERMAN_OMEGA_C, GERMAN_OMEGA_R = 0.8246, 0.0206
+FRA_AV_CM2 = {1: 1.2107, 2: 1.0181, 3: 0.6816, 4: 0.5376, 5: 0.2095, 6: 0.0339}
+"""FRA classes: ``A_v`` [cm²·rad/m]."""
+FRA_OMEGA_C, FRA_K = 0.8245, 0.25
+FRA_BAND = (2 * math.pi / 304.8, 2 * math.pi / 1.524)
+"""The FRA spectra's range of validity [rad/m] (wavelengths 304.8 m … 1.524 m)."""
+ISO8608_CLASSES = "ABCDEFGH"
+ISO8608_N0 = 0.1
+
+
+def german(omega, level: str = "low"):
+    """German high-speed spectrum, one-sided ``S(Ω)`` [m²/(rad/m)] at ``omega`` [rad/m]."""
+    if level not in GERMAN:
+        raise ValueError(f"level must be one of {sorted(GERMAN)}, got {level!r}")
+    w2 = np.asarray(omega, dtype=float) ** 2
+    return GERMAN[level] * GERMAN_OMEGA_C**2 / ((w2 + GERMAN_OMEGA_R**2) * (w2 + GERMAN_OMEGA_C**2))
+
+
+def fra(omega, track_class: int = 6):
+    """FRA class 1–6 spectrum, one-sided ``S(Ω)`` [m²/(rad/m)] at ``omega`` [rad/m] (> 0)."""
+    if track_class not in FRA_AV_CM2:
+        raise ValueError(f"track_class must be one of {sorted(FRA_AV_CM2)}, got {track_class!r}")
+    w2 = np.asarray(omega, dtype=float) ** 2
+    return 1e-4 * FRA_K * FRA_AV_CM2[track_class] * FRA_OMEGA_C**2 / (w2 * (w2 + FRA_OMEGA_C**2))
+
+
+def iso8608(omega, road_class: str = "A"):
+    """ISO 8608 class A–H spectrum, one-sided ``S(Ω)`` [m²/(rad/m)] at ``omega`` [rad/m] (> 0)."""
+    if not (isinstance(road_class, str) and len(road_class) == 1 and road_class in ISO8608_CLASSES):
+        raise ValueError(f"road_class must be one of {list(ISO8608_CLASSES)}, got {road_class!r}")
+    g0 = 16e-6 * 4.0 ** ISO8608_CLASSES.index(road_class)
+    n = np.asarray(omega, dtype=float) / (2 * math.pi)
+    return g0 * (n / ISO8608_N0) ** -2 / (2 * math.pi)
+
+
+SPECTRA = {"german": german, "fra": fra, "iso8608": iso8608}
+
+
+class Profile(NamedTuple):
+    """``r(x) = Σ_k amplitude_k cos(wavenumber_k x + phase_k)`` [m]; the three arrays (K,) are
+    [m], [rad/m], [rad].  ``start``/``stop`` [m]: outside them the profile holds its end values
+    (with zero slope and curvature).  A NamedTuple of arrays: a pytree, so batches vmap."""
+
+    amplitude: np.ndarray
+    wavenumber: np.ndarray
+    phase: np.ndarray
+    start: float = -math.inf
+    stop: float = math.inf
+
+
+def evaluate(profile: Profile, x):
+    """``(r, r', r'')`` at ``x`` [m] (any shape): [m], [-], [1/m]; differentiable in ``x``."""
+    x = jnp.asarray(x)
+    inside = (x >= profile.start) & (x <= profile.stop)
+    xc = jnp.clip(x, profile.start, profile.stop)
+    shape = (1,) * xc.ndim + (-1,)
+    a, k, ph = (jnp.reshape(jnp.asarray(v), shape) for v in (profile.amplitude, profile.wavenumber, profile.phase))
+    arg = xc[..., None] * k + ph
+    r = jnp.sum(a * jnp.cos(arg), axis=-1)
+    d1 = jnp.where(inside, -jnp.sum(a * k * jnp.sin(arg), axis=-1), 0.0)
+    d2 = jnp.where(inside, -jnp.sum(a * k**2 * jnp.cos(arg), axis=-1), 0.0)
+    return r, d1, d2
+
+
+def _check_band(band):
+    lo, hi = (float(b) for b in band)
+    if not (0 < lo < hi < math.inf):
+        raise ValueError(f"band must be (Ω_min, Ω_max) with 0 < Ω_min < Ω_max [rad/m], got {band!r}")
+    return lo, hi
+
+
+def sample(spectrum: str = "german", *, band=(2 * math.pi / 80.0, 2 * math.pi / 1.0), n_components: int = 2000,
+           seed: int = 0, **kwargs) -> Profile:
+    """A seeded profile with the one-sided spectrum ``spectrum`` (``"german"``, ``"fra"``,
+    ``"iso8608"``; its options in ``kwargs``, e.g. ``level="high"``, ``track_class=5``) over
+    ``band = (Ω_min, Ω_max)`` [rad/m] (default wavelengths 80 m … 1 m), with ``n_components``
+    cosines at ``Ω_k = Ω_min + (k + ½)ΔΩ``.  The sample is periodic with period ``2π/ΔΩ``."""
+    if spectrum not in SPECTRA:
+        raise ValueError(f"spectrum must be one of {sorted(SPECTRA)}, got {spectrum!r}")
+    lo, hi = _check_band(band)
+    if not (isinstance(n_components, int) and n_components >= 1):
+        raise ValueError(f"n_components must be an integer >= 1, got {n_components!r}")
+    d = (hi - lo) / n_components
+    omega = lo + (np.arange(n_components) + 0.5) * d
+    amp = np.sqrt(2.0 * SPECTRA[spectrum](omega, **kwargs) * d)
+    phase = np.random.default_rng(seed).uniform(0.0, 2 * math.pi, n_components)
+    return Profile(amp, omega, phase)
+
+
+def sine(amplitude: float, wavelength: float, phase: float = 0.0) -> Profile:
+    """``amplitude·cos(2πx/wavelength + phase)`` [m]."""
+    if not (wavelength > 0 and math.isfinite(wavelength)):
+        raise ValueError(f"wavelength must be > 0 [m], got {wavelength!r}")
+    return Profile(np.array([float(amplitude)]), np.array([2 * math.pi / wavelength]), np.array([float(phase)]))
+
+
+def step(height: float, at: float, length: float) -> Profile:
+    """A smooth step of ``height`` [m] centred at ``at`` [m], rising over ``length`` [m] as a half cosine
+    (continuous slope, bounded curvature ``±π²h/2ℓ²``), flat before and after."""
+    if not (length > 0 and math.isfinite(length)):
+        raise ValueError(f"length must be > 0 [m], got {length!r}")
+    h = float(height) / 2
+    # h − h·cos(π(x − x0)/ℓ) on [x0, x0 + ℓ]: a constant plus one cosine; the constant is a zero-wavenumber term.
+    x0 = at - length / 2
+    return Profile(np.array([h, -h]), np.array([0.0, math.pi / length]), np.array([0.0, -math.pi * x0 / length]),
+                   start=x0, stop=x0 + length)
+
+
+def ramp(rise: float, at: float, length: float) -> Profile:
+    """A raised-cosine ramp: rises ``rise`` [m] over ``length`` [m] starting at ``at`` [m] (slope
+    zero at both ends, ``πh/2ℓ`` in the middle), flat before and after; :func:`step` centred at the
+    ramp's middle."""
+    return step(rise, at + length / 2, length)
+
+
+def from_samples(x, r, *, max_wavenumber: float | None = None) -> Profile:
+    """A profile through samples ``r`` [m] at increasing, evenly spaced ``x`` [m] (a measured profile):
+    its discrete Fourier series (period: the record length), truncated at ``max_wavenumber``
+    [rad/m] if given, so ``r'`` and ``r''`` exist.  Outside ``[x[0], x[-1]]`` it holds its end values."""
+    x, r = np.asarray(x, dtype=float), np.asarray(r, dtype=float)
+    if x.ndim != 1 or x.shape != r.shape or x.size < 4:
+        raise ValueError("x and r must be 1-D arrays of the same length, at least 4 samples")
+    dx = np.diff(x)
+    if not (np.all(dx > 0) and np.allclose(dx, dx[0], rtol=1e-6)):
+        raise ValueError("x must be increasing and evenly spaced [m]")
+    if not np.all(np.isfinite(r)):
+        raise ValueError("r must be finite [m]")
+    n = x.size
+    c = np.fft.rfft(r) / n
+    k = 2 * math.pi * np.fft.rfftfreq(n, d=dx[0])
+    amp = 2 * np.abs(c)
+    amp[0] /= 2
+    if n % 2 == 0:
+        amp[-1] /= 2
+    phase = np.angle(c) - k * x[0]
+    keep = np.ones_like(k, bool) if max_wavenumber is None else k <= max_wavenumber
+    return Profile(amp[keep], k[keep], phase[keep], start=float(x[0]), stop=float(x[-1]))
+
+
+def read_csv(path: str | Path, **kwargs) -> Profile:
+    """:func:`from_samples` of a two-column CSV file ``x [m], r [m]`` (a header line is skipped)."""
+    rows = []
+    with open(path, newline="") as fh:
+        for row in csv.reader(fh):
+            try:
+                rows.append((float(row[0]), float(row[1])))
+            except (ValueError, IndexError):
+                if rows:
+                    raise ValueError(f"{path}: line {len(rows) + 2} is not two numbers x, r: {row!r}") from None
+    if not rows:
+        raise ValueError(f"{path}: no rows of two numbers x, r")
+    x, r = np.array(rows).T
+    return from_samples(x, r, **kwargs)
