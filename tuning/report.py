@@ -71,8 +71,12 @@ def pareto_figure(front, points: dict | None = None, title: str | None = None):
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
         ax.plot(front.peak_force, front.rms_body_acc, marker="o", color=plots.colour("pid"),
                 label="tuned PID (one point per force limit)")
+        labels: dict = {}  # members whose optimum does not use their whole limit can coincide: one label
         for lim, f, a in zip(front.force_limits, front.peak_force, front.rms_body_acc):
-            ax.annotate(f"{lim:g} N", (f, a), textcoords="offset points", xytext=(4, 4), fontsize=7)
+            key = next((k for k in labels if np.isclose(k[0], f, rtol=1e-3) and np.isclose(k[1], a, rtol=1e-3)), (f, a))
+            labels.setdefault(key, []).append(f"{lim:g}")
+        for (f, a), lims in labels.items():
+            ax.annotate(", ".join(lims) + " N", (f, a), textcoords="offset points", xytext=(4, 4), fontsize=7)
         for name, (f, a, colour) in (points or {}).items():
             ax.plot([f], [a], marker="s", ls="none", color=colour, label=name)
         ax.set_yscale("log")
