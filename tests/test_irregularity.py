@@ -47,7 +47,7 @@ def test_sample_variance_matches_the_integral_of_the_spectrum():
     # Midpoint rule over 2000 components: relative error ~ΔΩ²·S''/(24 S) < 1e-3 here.
     quad = pytest.importorskip("scipy.integrate").quad
     band = (2 * math.pi / 80.0, 2 * math.pi / 1.0)
-    prof = ir.sample("german", band=band, level="high", seed=1)
+    prof = ir.sample("german", band=band, level="high", seed=1, n_components=2000)
     exact = quad(lambda w: float(ir.german(w, "high")), *band, limit=200)[0]
     assert float(np.sum(np.asarray(prof.amplitude) ** 2) / 2) == pytest.approx(exact, rel=1e-3)
 

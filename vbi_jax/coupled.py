@@ -5,7 +5,8 @@ State layout (``n_b`` body DOFs, ``n`` modes)::
     x = [r (n_b), ṙ (n_b), q (n), q̇ (n)]
 
 Wheels are kinematic: ``z_j = Σ φ_i(ξ_j) q_i`` while axle ``j`` is on the span
-and ``0`` on the rigid approach and exit track.  The beam's mass matrix
+and ``0`` on the rigid approach and exit track, plus the rail's irregularity
+``r(ξ_j)`` everywhere when a track profile is given (``ż ⊃ v r'``, ``z̈ ⊃ v² r''``).  The beam's mass matrix
 ``N·I + Σ_j Ψ_j Mw_j φ(ξ_j) φ(ξ_j)ᵀ`` is inverted by the Woodbury identity,
 so the cost per evaluation is ``O(n·n_axles + n_axles³)``; everything that
 depends on time but not on the state (mode shapes at the axles, the Woodbury
@@ -14,12 +15,13 @@ weights) is a :class:`Geometry`, computed once per instant and shared.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
 from ._pytree import pytree_dataclass, static_field
 from .bridge import ModalProperties, modal_properties, wavenumbers
+from .irregularity import evaluate as rail_profile
 from .params import Bridge, Vehicle
 
 
@@ -38,6 +40,7 @@ class CoupledSystem:
     body_mass: jnp.ndarray      # (n_b,) [kg, kg·m²]
     static_loads: jnp.ndarray   # P_j (m,) [N]
     lead: jnp.ndarray           # a_j − a_1 (m,) [m]: axle j is at ξ_j = v t + lead_j
+    track: Any = None           # an irregularity.Profile r(x) [m] the wheels follow, or None (smooth)
     n_modes: int = static_field(default=4)
 
     @property
@@ -49,8 +52,8 @@ class CoupledSystem:
         return 2 * self.n_body + 2 * self.n_modes
 
 
-def build_system(vehicle: Vehicle, bridge: Bridge, speed, n_modes: int) -> CoupledSystem:
-    """Precompute the constant parts of the right-hand side."""
+def build_system(vehicle: Vehicle, bridge: Bridge, speed, n_modes: int, track=None) -> CoupledSystem:
+    """Precompute the constant parts of the right-hand side (``track``: the rail's profile, or None)."""
     a = jnp.asarray(vehicle.axle_offsets)
     return CoupledSystem(
         vehicle=vehicle,
@@ -61,6 +64,7 @@ def build_system(vehicle: Vehicle, bridge: Bridge, speed, n_modes: int) -> Coupl
         body_mass=vehicle.body_mass_diag(),
         static_loads=vehicle.static_axle_loads(),
         lead=a - a[0],
+        track=track,
         n_modes=n_modes,
     )
 
@@ -134,7 +138,8 @@ class Geometry(NamedTuple):
     ``t`` [s]; ``on_span`` Ψ_j (m,); ``phi`` φ_i(ξ_j) and ``dphi`` φ_i'(ξ_j)
     [1/m] at the axles (m, n), zero off the span (φ'' = −κ²φ is derived);
     ``woodbury`` W = (N I + D ΦᵀΦ)⁻¹ D (m, m) with D = diag(Ψ Mw), so that the
-    beam's mass matrix inverts as ``M⁻¹ y = (y − Φ W Φᵀ y) / N``.
+    beam's mass matrix inverts as ``M⁻¹ y = (y − Φ W Φᵀ y) / N``; ``rail`` (m, 3): the track
+    profile's ``r, r', r''`` at the axles [m, -, 1/m], or None on smooth track.
     """
 
     t: jnp.ndarray
@@ -142,10 +147,11 @@ class Geometry(NamedTuple):
     phi: jnp.ndarray
     dphi: jnp.ndarray
     woodbury: jnp.ndarray
+    rail: Any = None
 
 
-def _assemble_geometry(system: CoupledSystem, t, on, sin_kx, cos_kx) -> Geometry:
-    """Geometry from ``sin(κ_i ξ_j)``, ``cos(κ_i ξ_j)`` (m, n)."""
+def _assemble_geometry(system: CoupledSystem, t, xi, on, sin_kx, cos_kx) -> Geometry:
+    """Geometry from the axle positions ``xi`` and ``sin(κ_i ξ_j)``, ``cos(κ_i ξ_j)`` (m, n)."""
     kappa = wavenumbers(system.bridge, system.n_modes)[None, :]
     mask = on[:, None]
     phi = mask * sin_kx
@@ -155,14 +161,15 @@ def _assemble_geometry(system: CoupledSystem, t, on, sin_kx, cos_kx) -> Geometry
     N = system.modal.mass
     coupling = N * jnp.eye(m, dtype=gram.dtype) + mw[:, None] * gram
     woodbury = jnp.stack([small_solve(coupling, mw * e) for e in jnp.eye(m, dtype=gram.dtype)], axis=1)
-    return Geometry(t=t, on_span=on, phi=phi, dphi=mask * kappa * cos_kx, woodbury=woodbury)
+    rail = None if system.track is None else jnp.stack(rail_profile(system.track, xi), axis=-1)
+    return Geometry(t=t, on_span=on, phi=phi, dphi=mask * kappa * cos_kx, woodbury=woodbury, rail=rail)
 
 
 def geometry(system: CoupledSystem, t) -> Geometry:
     """The :class:`Geometry` at time ``t`` [s] (a scalar), mode shapes evaluated directly."""
     xi, on = axle_positions(system, t)
     arg = xi[:, None] * wavenumbers(system.bridge, system.n_modes)[None, :]
-    return _assemble_geometry(system, t, on, jnp.sin(arg), jnp.cos(arg))
+    return _assemble_geometry(system, t, xi, on, jnp.sin(arg), jnp.cos(arg))
 
 
 RECURRENCE_MAX_MODES = 64
@@ -194,20 +201,24 @@ def geometry_fast(system: CoupledSystem, t) -> Geometry:
     """
     xi, on = axle_positions(system, t)
     S, C = harmonics(jnp.pi * xi / system.bridge.L, system.n_modes)
-    return _assemble_geometry(system, t, on, S, C)
+    return _assemble_geometry(system, t, xi, on, S, C)
 
 
 def pack_geometry(geom: Geometry):
-    """One array (..., m, 2n + m + 1) holding ``phi | dphi | woodbury | on_span`` (``t`` is dropped)."""
-    return jnp.concatenate([geom.phi, geom.dphi, geom.woodbury, geom.on_span[..., None]], axis=-1)
+    """One array (..., m, 2n + m + 1 [+ 3]) holding ``phi | dphi | woodbury | on_span [| rail]``
+    (``t`` is dropped)."""
+    parts = [geom.phi, geom.dphi, geom.woodbury, geom.on_span[..., None]]
+    return jnp.concatenate(parts if geom.rail is None else parts + [geom.rail], axis=-1)
 
 
 def unpack_geometry(packed, t, n_modes: int) -> Geometry:
-    """Inverse of :func:`pack_geometry` for one instant (m, 2n + m + 1), with its time ``t``."""
+    """Inverse of :func:`pack_geometry` for one instant (m, 2n + m + 1 [+ 3]), with its time ``t``."""
     m = packed.shape[-2]
     n = n_modes
+    base = 2 * n + m + 1
+    rail = packed[:, base:base + 3] if packed.shape[-1] == base + 3 else None
     return Geometry(t=t, on_span=packed[:, 2 * n + m], phi=packed[:, :n], dphi=packed[:, n:2 * n],
-                    woodbury=packed[:, 2 * n:2 * n + m])
+                    woodbury=packed[:, 2 * n:2 * n + m], rail=rail)
 
 
 class Kinematics(NamedTuple):
@@ -237,9 +248,13 @@ def observe(system: CoupledSystem, x, geom: Geometry) -> Kinematics:
     """The measured kinematics for state ``x`` at the instant of ``geom``."""
     r, rd, q, qd = split_state(system, x)
     T = system.body_map
+    wheel_disp = matvec(geom.phi, q)
+    wheel_vel = matvec(geom.phi, qd) + system.speed * matvec(geom.dphi, q)
+    if geom.rail is not None:
+        wheel_disp = wheel_disp + geom.rail[:, 0]
+        wheel_vel = wheel_vel + system.speed * geom.rail[:, 1]
     return Kinematics(t=geom.t, body_disp=r, body_vel=rd, point_disp=matvec(T, r), point_vel=matvec(T, rd),
-                      wheel_disp=matvec(geom.phi, q),
-                      wheel_vel=matvec(geom.phi, qd) + system.speed * matvec(geom.dphi, q))
+                      wheel_disp=wheel_disp, wheel_vel=wheel_vel)
 
 
 def evaluate(system: CoupledSystem, x, geom: Geometry, force) -> Evaluation:
@@ -252,8 +267,10 @@ def evaluate(system: CoupledSystem, x, geom: Geometry, force) -> Evaluation:
     phi, on = geom.phi, geom.on_span
     v = system.speed
     kappa2 = wavenumbers(system.bridge, system.n_modes) ** 2
-    # z̈ − φ·q̈ = 2v φ'·q̇ + v² φ''·q with φ'' = −κ² φ (m,), zero off the span.
+    # z̈ − φ·q̈ = 2v φ'·q̇ + v² φ''·q with φ'' = −κ² φ (m,), zero off the span; + v² r'' on rough track.
     convective = v * (2.0 * matvec(geom.dphi, qd) - v * matvec(phi, kappa2 * q))
+    if geom.rail is not None:
+        convective = convective + v * v * geom.rail[:, 2]
     veh, modal = system.vehicle, system.modal
     susp = veh.k * (kin.point_disp - kin.wheel_disp) + veh.c * (kin.point_vel - kin.wheel_vel)
     body_acc = rmatvec(system.body_map, force - susp) / system.body_mass

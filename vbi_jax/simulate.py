@@ -198,7 +198,7 @@ def plan_run(vehicle: Vehicle, bridge: Bridge, controller, *, speed, dt, duratio
 
 def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: float = 1e-4,
              duration: float | None = None, n_modes: int = 4, initial_body=None, dtype: Any = None,
-             unroll: int = 2) -> Trajectory:
+             unroll: int = 2, track=None) -> Trajectory:
     """Run one crossing at constant ``speed`` [m/s].
 
     Args:
@@ -214,6 +214,9 @@ def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: fl
       dtype: cast every parameter to this floating dtype (e.g. ``jnp.float32``).
       unroll: ``lax.scan`` unroll factor (static; performance only: 2 measured fastest on CPU for
         both the forward pass and reverse mode, see ``benchmarks/rollout.py``).
+      track: the rail's vertical irregularity, a :class:`vbi_jax.irregularity.Profile` ``r(x)`` [m]
+        in the axles' coordinate ``ξ`` (0 at the left support): the wheels follow beam + profile on
+        the span and the profile on the approach and exit track.  ``None``: smooth rail.
 
     Returns:
       A :class:`Trajectory`.  Differentiable w.r.t. every numeric leaf of
@@ -230,12 +233,31 @@ def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: fl
     plan = plan_run(vehicle, bridge, controller, speed=speed, dt=dt, duration=duration, n_modes=n_modes,
                     initial_body=initial_body)
     initial_body = plan.initial_body
+    check_track(track)
     if dtype is not None:
         cast = partial(_cast_floats, dtype=jnp.dtype(dtype))
-        vehicle, bridge, controller, speed, dt, initial_body = cast(
-            (vehicle, bridge, controller, speed, dt, initial_body))
+        vehicle, bridge, controller, speed, dt, initial_body, track = cast(
+            (vehicle, bridge, controller, speed, dt, initial_body, track))
     return _rollout(vehicle, bridge, controller, speed, dt, plan.m_period, tuple(initial_body),
-                    n_steps=plan.n_steps, n_modes=n_modes, unroll=unroll)
+                    n_steps=plan.n_steps, n_modes=n_modes, unroll=unroll, track=track)
+
+
+def check_track(track) -> None:
+    """``track`` must be None or an :class:`~vbi_jax.irregularity.Profile` of three equal-length 1-D
+    arrays with finite values (checked where concrete)."""
+    from .irregularity import Profile
+
+    if track is None:
+        return
+    if not isinstance(track, Profile):
+        raise ValueError(f"track must be None or a vbi_jax.irregularity.Profile, got {type(track).__name__}")
+    shapes = {np.shape(track.amplitude), np.shape(track.wavenumber), np.shape(track.phase)}
+    if len(shapes) != 1 or len(next(iter(shapes))) != 1:
+        raise ValueError(f"track: amplitude, wavenumber and phase must be 1-D arrays of one length, got {shapes}")
+    for name in ("amplitude", "wavenumber", "phase"):
+        value = getattr(track, name)
+        if is_concrete(value) and not np.all(np.isfinite(np.asarray(value))):
+            raise ValueError(f"track.{name} must be finite")
 
 
 def _cast_floats(tree, dtype):
@@ -267,7 +289,7 @@ class RunMetrics(NamedTuple):
 
 
 def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body, *, n_steps: int, n_modes: int,
-                  unroll: int, window=None, geometry_chunk: int | None = None):
+                  unroll: int, window=None, geometry_chunk: int | None = None, track=None):
     """The rollout.  ``window is None``: returns the :class:`Trajectory`.  Otherwise ``window =
     (t0, t1, n_valid)`` and it returns :class:`RunMetrics` over the samples ``k < n_valid`` with
     ``t0 <= t_k <= t1``, accumulated chunk by chunk so that memory does not grow with ``n_steps``."""
@@ -275,9 +297,9 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
     floats = [x for x in jax.tree_util.tree_leaves((vehicle, bridge, controller, speed, dt, initial_body))
               if jnp.issubdtype(jnp.result_type(x), jnp.floating)]
     dtype = jnp.result_type(*floats)
-    vehicle, bridge, controller, speed, dt, initial_body = _cast_floats(
-        (vehicle, bridge, controller, speed, dt, initial_body), dtype)
-    system = build_system(vehicle, bridge, speed, n_modes)
+    vehicle, bridge, controller, speed, dt, initial_body, track = _cast_floats(
+        (vehicle, bridge, controller, speed, dt, initial_body, track), dtype)
+    system = build_system(vehicle, bridge, speed, n_modes, track=track)
     settings = ctl.actuator_settings(controller)
     ctx = ctl.ControlContext(vehicle=vehicle, dt=dt * m_period)
     step_rk4 = rk4(vector_field(system))
@@ -306,7 +328,7 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
         t3 = ks.astype(dtype)[:, None] * dt + stage_offsets[None, :]
         return pack_geometry(jax.vmap(jax.vmap(lambda tt: geometry_fast(system, tt)))(t3))
 
-    row_size = 3 * m * (2 * n_modes + m + 1)
+    row_size = 3 * m * (2 * n_modes + m + 1 + (0 if track is None else 3))
     chunk = geometry_chunk or max(1, min(n_steps, GEOMETRY_CHUNK_ELEMENTS // row_size))
     chunk = min(chunk, n_steps)
     n_chunks = -(-n_steps // chunk)
