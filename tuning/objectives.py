@@ -93,19 +93,15 @@ def stroke(traj, window):
     return _peak(traj.point_disp - traj.wheel_disp, traj.t, window)
 
 
-def _weighted_rms_body_acc(traj, window, name):
-    # The weighting filter runs over the whole record from rest, then the window is applied.
-    return _rms(comfort.weight(traj.body_acc, traj.t[1] - traj.t[0], name), traj.t, window)
-
-
 def rms_body_acc_wk(traj, window):
-    """RMS body bounce acceleration [m/s²] weighted by ISO 2631-1 ``Wk`` (:mod:`vbi_jax.comfort`)."""
-    return _weighted_rms_body_acc(traj, window, "Wk")
+    """RMS body bounce acceleration [m/s²] weighted by ISO 2631-1 ``Wk`` (:func:`vbi_jax.comfort.weighted_rms`:
+    the filter runs over the whole record from rest, then the window is applied)."""
+    return comfort.weighted_rms(traj, "Wk", window)
 
 
 def rms_body_acc_wb(traj, window):
-    """RMS body bounce acceleration [m/s²] weighted by EN 12299 ``Wb`` (:mod:`vbi_jax.comfort`)."""
-    return _weighted_rms_body_acc(traj, window, "Wb")
+    """RMS body bounce acceleration [m/s²] weighted by EN 12299 ``Wb`` (:func:`vbi_jax.comfort.weighted_rms`)."""
+    return comfort.weighted_rms(traj, "Wb", window)
 
 
 def force_excess(traj, window, force_limit):
