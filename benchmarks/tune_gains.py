@@ -8,8 +8,8 @@ Numbers are wall-clock on this machine; ratios are within one run.  Nothing here
 2. Rollouts to a given cost: the same problem (log-gain coordinates, same start) solved by
    scipy's Nelder–Mead on the jit-compiled forward cost; counts the forward rollouts it needs
    to come within 0.1 % of the L-BFGS final cost, beside L-BFGS's cost-and-gradient evaluations
-   (each one forward + one reverse pass, ~6× a forward rollout here), for 3 shared gains and for
-   6 per-actuator gains.
+   (each one forward-mode rollout carrying a tangent per gain, ~2× a forward rollout here for 3
+   gains; reverse mode, ~6×, above 16 gains), for 3 shared gains and for 6 per-actuator gains.
 3. ``--robust``: PID over the paper's 143 speeds (28.8–540 km/h), L-BFGS.
 4. ``--pareto``: the front over six force limits, one after another vs one vmapped batch.
 """
@@ -62,8 +62,14 @@ def nelder_mead(per_actuator: bool) -> None:
     t_lb = time.perf_counter() - t
     target = lb.metrics["after"]["cost"]
     prep = prepare(veh, br, vj.paper_pid(), **kw)
-    fwd = jax.jit(lambda th: problem.cost(th, prep.data, prep.structure))
-    vg = jax.jit(jax.value_and_grad(lambda th: problem.cost(th, prep.data, prep.structure)))
+    from vbi_jax.derivatives import value_and_grad_forward
+
+    def cost(th):
+        return problem.cost(th, prep.data, prep.structure)
+
+    fwd = jax.jit(cost)
+    # the gradient the tuner computes: forward mode up to 16 gains, reverse mode above
+    vg = jax.jit(value_and_grad_forward(cost) if prep.method.gradient == "forward" else jax.value_and_grad(cost))
     theta0 = prep.space.coordinates(prep.template)
     fwd(theta0).block_until_ready()
     vg(theta0)[0].block_until_ready()
@@ -76,8 +82,8 @@ def nelder_mead(per_actuator: bool) -> None:
         vg(theta0)[0].block_until_ready()
     t_vg = (time.perf_counter() - t) / 5
     n = theta0.size
-    print(f"{n} gains: one forward rollout {t_fwd * 1e3:.0f} ms, one cost-and-gradient {t_vg * 1e3:.0f} ms "
-          f"({t_vg / t_fwd:.1f}x)")
+    print(f"{n} gains: one forward rollout {t_fwd * 1e3:.0f} ms, one cost-and-gradient ({prep.method.gradient} mode) "
+          f"{t_vg * 1e3:.0f} ms ({t_vg / t_fwd:.1f}x)")
     print(f"  L-BFGS: {lb.evaluations} cost-and-gradient evaluations in {t_lb:.1f} s (warm), final cost "
           f"{target:.6g} m/s², {lb.status}")
     log_target = float(np.log(target * 1.001))

@@ -3,6 +3,9 @@
 import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# The CLI's persistent compilation cache stays off in tests (hermetic runs; test_cli turns it on in a
+# subprocess of its own).
+os.environ["VBI_JAX_CACHE"] = "off"
 
 import jax  # noqa: E402
 

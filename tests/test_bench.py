@@ -20,4 +20,25 @@ def test_bench_quick_writes_json_and_markdown(tmp_path, capsys):
     assert "provenance" in res
     md = (tmp_path / "bench.md").read_text()
     assert "## Goals" in md and "value_and_grad" in md
-    assert "value_and_grad / forward" in capsys.readouterr().out
+    assert "value_and_grad (forward mode" in capsys.readouterr().out
+
+
+def test_loop_kernel_count_reads_the_time_loop_of_compiled_hlo():
+    # Not a benchmark (nothing is timed): the HLO parser behind bench.md's profile. A chain of k
+    # reductions per scan step cannot fuse into fewer than k kernels; the trip count is the scan's.
+    import jax
+    import jax.numpy as jnp
+
+    from vbi_jax.bench import loop_kernels
+
+    def run(k):
+        def body(x, _):
+            for _ in range(k):
+                x = x * 0.5 + jnp.sum(x)
+            return x, None
+        return jax.jit(lambda x: jax.lax.scan(body, x, None, length=777)[0]).lower(jnp.ones(5)).compile().as_text()
+
+    one, nine = loop_kernels(run(1)), loop_kernels(run(9))
+    assert one["trip_count"] == nine["trip_count"] == 777
+    assert 1 <= one["kernels"] < nine["kernels"] and nine["kernels"] >= 9
+    assert loop_kernels("HloModule empty") == {"trip_count": 0, "kernels": 0, "opcodes": {}}

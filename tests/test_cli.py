@@ -77,10 +77,11 @@ def test_sweep_command(tmp_path, capsys):
 def test_tune_command_writes_json_and_figures(tmp_path, capsys):
     out = tmp_path / "tune"
     rc = main(["tune", "--controller", "skyhook", "--speeds-kmh", "250", "300", "--dt", "4e-4", "--max-steps", "2",
-               "--force-limit", "500", "--window", "crossing", "--quiet", "--out", str(out)])
+               "--force-limit", "500", "--window", "crossing", "--gradient", "reverse", "--quiet", "--out", str(out)])
     assert rc == 0
     data = json.loads((out / "tune.json").read_text())
     assert data["controller"] == "Skyhook" and data["settings"]["force_limit_N"] == 500.0
+    assert data["settings"]["gradient"] == "reverse"
     assert data["settings"]["speeds_kmh"] == pytest.approx([250.0, 300.0])
     assert data["metrics"]["after"]["cost"] <= data["metrics"]["before"]["cost"]
     assert len(data["history"]["cost"]) == len(data["history"]["gains"]["c_sky"])
@@ -138,3 +139,31 @@ def test_simulate_a_car_with_secondary_actuators(tmp_path, capsys):
     peaks = json.loads((out / "peaks.json").read_text())["peaks"]
     assert peaks["max_deck_acc"] > 0 and len(peaks["max_car_acc"]) == 1
     assert json.loads((out / "peaks.json").read_text())["provenance"]["parameters"]["vehicle"] == "car"
+
+
+def test_compilation_cache_location_and_a_second_run_reusing_it(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from vbi_jax.cli import compilation_cache_dir
+
+    assert compilation_cache_dir({"VBI_JAX_CACHE": "off"}) is None
+    assert compilation_cache_dir({"VBI_JAX_CACHE": "/some/dir"}) == "/some/dir"
+    assert compilation_cache_dir({"XDG_CACHE_HOME": "/x"}) == os.path.join("/x", "vbi-jax", "xla")
+    cache = tmp_path / "cache"
+    env = dict(os.environ, VBI_JAX_CACHE=str(cache))
+    cmd = [sys.executable, "-m", "vbi_jax", "simulate", "--speed-kmh", "250", "--dt", "4e-4", "--controller", "pid",
+           "--out", str(tmp_path / "run")]
+    subprocess.run(cmd, env=env, check=True, capture_output=True, timeout=600)
+    entries = sorted(p.name for p in cache.iterdir())
+    assert entries, "the first run wrote no compiled program"
+    first = (tmp_path / "run" / "peaks.json").read_text()
+    subprocess.run(cmd, env=env, check=True, capture_output=True, timeout=600)
+    # the second run loads what the first compiled (nothing new to write) and writes the same peaks
+    assert sorted(p.name for p in cache.iterdir()) == entries
+    second = (tmp_path / "run" / "peaks.json").read_text()
+    import json
+    a, b = json.loads(first), json.loads(second)
+    a.pop("provenance", None), b.pop("provenance", None)
+    assert a == b

@@ -6,9 +6,10 @@ method static) and driven by a host loop that logs, reports progress and stops:
 
 * ``lbfgs``: ``scale_by_lbfgs → −1 → clip_by_global_norm → scale_by_zoom_linesearch``;
   the line search evaluates the cost and its gradient (each evaluation is one rollout
-  per entry, forward and reverse) until the strong Wolfe conditions hold, treating a
-  non-finite value as outside the domain and shrinking the step.  For the few-parameter
-  deterministic problems here it converges in a few tens of evaluations.
+  per entry, carrying one tangent per coordinate in forward mode: ``Method.gradient``)
+  until the strong Wolfe conditions hold, treating a non-finite value as outside the
+  domain and shrinking the step.  For the few-parameter deterministic problems here it
+  converges in a few tens of evaluations.
 * ``adam``: ``clip_by_global_norm → scale_by_adam → cosine-decayed learning rate``, one
   evaluation per step; for noisy or many-entry problems.
 
@@ -34,18 +35,25 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from vbi_jax.derivatives import forward_mode
+
 from . import problem
 
 METHODS = ("lbfgs", "adam")
+GRADIENTS = ("forward", "reverse")
 
 
 class Method(NamedTuple):
     """Static optimiser settings.  ``learning_rate``: Adam's initial step in log-gain units (0.1 ≈ 10 %
     per step), cosine-decayed to ``final_fraction`` of it over ``decay_steps``; ``max_norm``: the
     global-norm clip (of the gradient for Adam, of the search direction for L-BFGS, in log units);
-    ``memory``: L-BFGS memory; ``max_linesearch``: evaluations per L-BFGS line search."""
+    ``memory``: L-BFGS memory; ``max_linesearch``: evaluations per L-BFGS line search; ``gradient``:
+    ``"forward"`` (the cost's gradient by forward mode, :func:`vbi_jax.derivatives.forward_mode`:
+    one rollout carrying a tangent per coordinate, memory independent of its length) or
+    ``"reverse"`` (reverse mode through the rollout; for many coordinates)."""
 
     name: str = "lbfgs"
+    gradient: str = "forward"
     learning_rate: float = 0.1
     decay_steps: int = 200
     final_fraction: float = 0.1
@@ -99,10 +107,15 @@ def _finite(value, grad):
 
 def step(state: LoopState, data: problem.Data, active, *, structure: problem.Structure, method: Method) -> LoopState:
     """One optimiser iteration (no-op where ``active`` is false).  Pure; see the module docstring."""
+    if method.gradient not in GRADIENTS:
+        raise ValueError(f"Method.gradient must be one of {', '.join(GRADIENTS)}, got {method.gradient!r}")
     opt = transformation(method)
     # The zoom line search calls the cost in two branches of a cond; a jitted cost is lowered once
     # and called from both (the rollout would otherwise be traced, lowered and compiled twice).
-    fn = jax.jit(partial(problem.cost, structure=structure))
+    def cost(theta, data):
+        return problem.cost(theta, data, structure)
+
+    fn = jax.jit(forward_mode(cost) if method.gradient == "forward" else cost)
 
     if method.name == "lbfgs":
         updates, opt_state = opt.update(state.grad, state.opt_state, state.theta, value=state.value,

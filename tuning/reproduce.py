@@ -119,8 +119,9 @@ def _readme(rows, front, ref, dt, quick) -> str:
              "comfort metric; for the robust case the mean over its speeds of the RMS over each crossing. "
              "Gains are tuned by L-BFGS (optax, zoom line search) on the log-gains, through the "
              "differentiable rollout; the force limit is enforced in the plant by saturation. "
-             "'Evaluations' counts cost-and-gradient evaluations (one forward and one reverse rollout per "
-             "speed each).", "",
+             "'Evaluations' counts cost-and-gradient evaluations (per speed, one forward-mode rollout "
+             "carrying a tangent per gain, or a forward and a reverse rollout: `settings.gradient` in each "
+             "case's tune.json; runs written before that field existed used reverse mode).", "",
              "| case | limit | start gains | tuned gains | cost start → tuned [m/s²] | peak force start → tuned | "
              "evaluations | time |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vbi_jax._validate import check_int, check_nonnegative, check_positive
+from vbi_jax.derivatives import FORWARD_MAX_PARAMETERS
 from vbi_jax.io import plain as _plain
 from vbi_jax.simulate import MAX_MODES, VEHICLE_TYPES
 
@@ -154,13 +155,15 @@ class Prepared(NamedTuple):
 def prepare(vehicle, bridge, controller, *, speeds, objective=obj.DEFAULT, window="record", force_limit=None,
             tau=None, period=None, gains=None, bounds=None, per_actuator=False, optimizer="lbfgs",
             max_steps=50, rtol=1e-4, reduction="mean", temperature=0.1, scenarios=None, penalty=0.0,
-            dt=1e-4, duration=None, n_modes=4, groups=None, unroll=1, learning_rate=0.1, tracks=None,
-            approach=0.0) -> Prepared:
+            dt=1e-4, duration=None, n_modes=4, groups=None, unroll=None, learning_rate=0.1, tracks=None,
+            approach=0.0, gradient="auto") -> Prepared:
     """Validate every argument of :func:`tune` (``ValueError`` naming the parameter, before compiling)."""
     if not isinstance(controller, tuple(TUNABLE)):
         raise ValueError(f"controller must be a PID, SMC or Skyhook to be tuned, got {type(controller).__name__}")
     if optimizer not in optimize.METHODS:
         raise ValueError(f"optimizer must be one of {', '.join(optimize.METHODS)}, got {optimizer!r}")
+    if gradient not in ("auto",) + optimize.GRADIENTS:
+        raise ValueError(f"gradient must be one of auto, {', '.join(optimize.GRADIENTS)}, got {gradient!r}")
     if reduction not in problem.REDUCTIONS:
         raise ValueError(f"reduction must be one of {', '.join(problem.REDUCTIONS)}, got {reduction!r}")
     objective = obj.parse(objective)
@@ -172,7 +175,7 @@ def prepare(vehicle, bridge, controller, *, speeds, objective=obj.DEFAULT, windo
     check_nonnegative("penalty", penalty)
     check_positive("learning_rate", learning_rate)
     n_modes = check_int("n_modes", n_modes, lower=1, upper=MAX_MODES)
-    unroll = check_int("unroll", unroll, lower=1, upper=1024)
+    unroll = None if unroll is None else check_int("unroll", unroll, lower=1, upper=1024)
     if force_limit is None:
         force_limit = controller.force_limit
     if force_limit is None:
@@ -208,13 +211,18 @@ def prepare(vehicle, bridge, controller, *, speeds, objective=obj.DEFAULT, windo
         groups = default_groups(len(entries))
     groups = check_int("groups", groups, lower=1, upper=max(1, len(entries)))
     grouped = problem.group_entries(entries, groups)
+    if gradient == "auto":
+        gradient = "forward" if space.size <= FORWARD_MAX_PARAMETERS else "reverse"
+    if unroll is None:  # measured fastest: 2 for forward mode (warm L-BFGS 0.59 s against 0.86 s), 1 for reverse
+        unroll = 2 if gradient == "forward" else 1
     data, structure = problem.build(entries, grouped, template, space, objective, dt=dt, m_period=m_period,
                                     n_modes=n_modes, unroll=unroll, reduction=reduction, penalty=penalty,
                                     temperature=temperature, approach=float(approach))
     # Static settings the chosen optimiser does not use are left at their defaults, so that they do not
     # force a recompilation (L-BFGS runs of any length share one compiled step).
-    method = (optimize.Method(name=optimizer, learning_rate=float(learning_rate), decay_steps=max_steps)
-              if optimizer == "adam" else optimize.Method(name=optimizer))
+    method = (optimize.Method(name=optimizer, gradient=gradient, learning_rate=float(learning_rate),
+                              decay_steps=max_steps)
+              if optimizer == "adam" else optimize.Method(name=optimizer, gradient=gradient))
     settings = {"objective": objective.describe(), "objective_units": objective.units,
                 "window": window if isinstance(window, str) else list(window),
                 "speeds_m_s": speeds, "speeds_kmh": [v * 3.6 for v in speeds], "n_scenarios": len(scenarios),
@@ -224,7 +232,7 @@ def prepare(vehicle, bridge, controller, *, speeds, objective=obj.DEFAULT, windo
                 "penalty": float(penalty), "gains": list(space.names), "gain_units": {n: GAIN_UNITS[n] for n in space.names},
                 "per_actuator": bool(per_actuator),
                 "bounds": {n: list(b) for n, b in zip(space.names, space.bounds) if b is not None},
-                "optimizer": optimizer, "max_steps": max_steps, "rtol": float(rtol),
+                "optimizer": optimizer, "gradient": gradient, "max_steps": max_steps, "rtol": float(rtol),
                 "learning_rate": float(learning_rate) if optimizer == "adam" else None,
                 "dt_s": float(dt), "n_modes": n_modes, "groups": len(grouped), "entries": len(entries),
                 "n_tracks": len(tracks) if tracks else 0, "approach_m": float(approach)}
@@ -259,8 +267,9 @@ def evaluate(prepared: Prepared, theta) -> dict:
 def tune(vehicle, bridge, controller, *, speeds, objective=obj.DEFAULT, window="record", force_limit=None,
          tau=None, period=None, gains=None, bounds=None, per_actuator=False, optimizer="lbfgs", max_steps=50,
          rtol=1e-4, reduction="mean", temperature=0.1, scenarios=None, penalty=0.0, dt=1e-4, duration=None,
-         n_modes=4, groups=None, unroll=1, learning_rate=0.1, progress=False, tracks=None,
-         approach=0.0, checkpoint=None, checkpoint_every: int = 5, resume: bool = False) -> TuneResult:
+         n_modes=4, groups=None, unroll=None, learning_rate=0.1, progress=False, tracks=None,
+         approach=0.0, checkpoint=None, checkpoint_every: int = 5, resume: bool = False,
+         gradient="auto") -> TuneResult:
     """Tune ``controller``'s gains on ``vehicle`` crossing ``bridge`` at ``speeds``.
 
     Args:
@@ -292,8 +301,14 @@ def tune(vehicle, bridge, controller, *, speeds, objective=obj.DEFAULT, window="
         samples, so the cost stays deterministic (the samples are tabulated on one grid).
       approach: rigid track before the span [m] (as ``vj.simulate``; the crossing window starts after it).
       dt, duration, n_modes: as in ``vj.simulate``; groups: compiled groups of entries of similar
-        length (default 1, or 4 above 8 entries); unroll: scan unroll (1 measured fastest for
-        reverse mode here).
+        length (default 1, or 4 above 8 entries); unroll: scan unroll (default: 2 with forward-mode
+        gradients, 1 with reverse mode, each measured fastest here).
+      gradient: how the cost's gradient is computed: ``"forward"`` (forward mode, one rollout carrying
+        a tangent per tuned coordinate, memory independent of the rollout's length; 1.7–2.5× a forward
+        rollout for three gains here), ``"reverse"`` (reverse mode through the rollout, 5.7–8.5×; its
+        cost does not grow with the number of coordinates) or ``"auto"``: forward up to
+        :data:`vbi_jax.derivatives.FORWARD_MAX_PARAMETERS` coordinates.  Both give the same gradient
+        to rounding.
       progress: print iteration, cost and gains on stderr.
       checkpoint: a file path: the optimiser's whole state and history are saved there (atomically,
         ``.npz`` without pickles) after the start, every ``checkpoint_every`` iterations and at the end.
@@ -313,7 +328,7 @@ def tune(vehicle, bridge, controller, *, speeds, objective=obj.DEFAULT, window="
                    per_actuator=per_actuator, optimizer=optimizer, max_steps=max_steps, rtol=rtol,
                    reduction=reduction, temperature=temperature, scenarios=scenarios, penalty=penalty, dt=dt,
                    duration=duration, n_modes=n_modes, groups=groups, unroll=unroll, learning_rate=learning_rate,
-                   tracks=tracks, approach=approach)
+                   tracks=tracks, approach=approach, gradient=gradient)
     theta0 = prep.space.coordinates(prep.template)
     checkpoint_every = check_int("checkpoint_every", checkpoint_every, lower=1)
     if resume and checkpoint is None:

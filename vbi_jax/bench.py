@@ -14,6 +14,7 @@ this model (checked to reproduce our trajectory to rounding).
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import platform
@@ -39,11 +40,11 @@ STEPS = 15_000
 N_MODES = 4
 GOALS = {
     "rollout_over_floor": ("single rollout / compiled scalar floor", "<=", 1.5),
-    "grad_over_forward": ("value_and_grad / forward", "<=", 2.5),
+    "grad_over_forward": ("value_and_grad (forward mode, 3 gains: the tuner's) / forward", "<=", 2.5),
     "sweep_over_floor": ("sweep per speed-step / compiled floor per step", "<=", 0.35),
     "scipy_over_rollout": ("scipy RK45 (matched accuracy) / single rollout", ">=", 50.0),
     "modes_exponent": ("cost per step against n_modes (log–log fit over the measured range)", "<=", 1.0),
-    "grad_memory_1e6_gb": ("value_and_grad memory at 10⁶ steps [GB]", "<=", 2.0),
+    "grad_memory_1e6_gb": ("value_and_grad memory at 10⁶ steps, forward mode [GB]", "<=", 2.0),
 }
 
 
@@ -55,6 +56,19 @@ def stats(fn: Callable, repeats: int) -> dict:
         jax.block_until_ready(fn())
         ts.append(time.perf_counter() - t0)
     return {"median": float(np.median(ts)), "min": float(min(ts)), "max": float(max(ts)), "repeats": repeats}
+
+
+def interleaved(fns: dict, repeats: int) -> dict:
+    """``stats`` of several functions measured in alternation (one run of each per round), so that a
+    shared machine's drift reaches all of them alike: their ratios are then formed from one window."""
+    ts: dict = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn())
+            ts[k].append(time.perf_counter() - t0)
+    return {k: {"median": float(np.median(v)), "min": float(min(v)), "max": float(max(v)), "repeats": repeats}
+            for k, v in ts.items()}
 
 
 def per_step(s: dict, steps: int) -> dict:
@@ -120,6 +134,7 @@ def numpy_rk4(steps: int, dt: float = DT, gains=ctl.PAPER_PID_GAINS):
     return out
 
 
+@functools.lru_cache(maxsize=1)
 def numba_kernel():
     """The same loop as :func:`numpy_rk4`, scalar and compiled by numba (None if numba is missing)."""
     try:
@@ -263,7 +278,11 @@ def baselines_section(repeats: int, numpy_steps: int, scipy_rtols) -> dict:
         t0 = time.perf_counter()
         kernel(100)
         compile_s = time.perf_counter() - t0
-        t = stats(lambda: kernel(STEPS), repeats)
+        rollout = _forward(STEPS)
+        jax.block_until_ready(rollout())
+        both = interleaved({"numba": lambda: kernel(STEPS), "rollout": rollout}, 2 * repeats)
+        t = both["numba"]
+        out["rollout_interleaved"] = {"us_per_step": per_step(both["rollout"], STEPS)}
         full = np.asarray(simulate(paper_bogie(), paper_bridge(), ctl.paper_pid(), speed=SPEED, dt=DT,
                                    duration=STEPS * DT).body_disp)
         d = np.abs(kernel(STEPS) - full) / np.max(np.abs(full))
@@ -317,18 +336,45 @@ def _scipy_rhs():
     return lambda t, x: rhs(t, x, u)
 
 
-def gradient_section(repeats: int) -> dict:
+def _gain_loss(steps: int = STEPS, **rollout):
+    """RMS body acceleration [m/s²] of the paper case as a function of the PID gains (kp, ki, kd) (3,):
+    the tuner's objective and its coordinates.  ``rollout``: ``_rollout_core`` options (``remat``)."""
     veh, br = paper_bogie(), paper_bridge()
 
-    def loss(controller):
-        tr = simulate(veh, br, controller, speed=SPEED, dt=DT, duration=STEPS * DT)
+    def loss(gains):
+        controller = ctl.PID(gains[0], gains[1], gains[2])
+        if not rollout:
+            tr = simulate(veh, br, controller, speed=SPEED, dt=DT, duration=steps * DT)
+        else:
+            from .simulate import plan_run
+            plan = plan_run(veh, br, controller, speed=SPEED, dt=DT, duration=steps * DT, n_modes=N_MODES)
+            tr = _rollout_core(veh, br, controller, SPEED, DT, plan.m_period, plan.initial_body,
+                               n_steps=plan.n_steps, n_modes=N_MODES, unroll=2, **rollout)
         return jnp.sqrt(jnp.mean(tr.body_acc ** 2))
 
-    vg = jax.jit(jax.value_and_grad(loss))
-    t0 = time.perf_counter()
-    jax.block_until_ready(vg(ctl.paper_pid()))
-    compile_s = time.perf_counter() - t0
-    return {"compile_s": compile_s, "us_per_step": per_step(stats(lambda: vg(ctl.paper_pid()), repeats), STEPS)}
+    return loss, jnp.asarray(ctl.PAPER_PID_GAINS, float)
+
+
+def gradient_section(repeats: int) -> dict:
+    """value_and_grad of the RMS body acceleration w.r.t. the three PID gains, by forward mode (what the
+    tuner uses for up to 16 coordinates: one rollout carrying three tangents) and by reverse mode."""
+    from .derivatives import value_and_grad_forward
+
+    loss, gains = _gain_loss()
+    out: dict[str, Any] = {"parameters": int(gains.size)}
+    fns = {"value": jax.jit(loss), "forward": jax.jit(value_and_grad_forward(loss)),
+           "reverse": jax.jit(jax.value_and_grad(loss))}
+    for mode, fn in fns.items():
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(gains))
+        out[mode] = {"compile_s": time.perf_counter() - t0}
+    # the loss alone, forward and reverse mode in alternation: their ratios come from one window
+    times = interleaved({k: (lambda fn=fn: fn(gains)) for k, fn in fns.items()}, repeats)
+    for mode in fns:
+        out[mode]["us_per_step"] = per_step(times[mode], STEPS)
+    (_, g_f), (_, g_r) = jax.jit(value_and_grad_forward(loss))(gains), jax.jit(jax.value_and_grad(loss))(gains)
+    out["max_rel_diff"] = float(jnp.max(jnp.abs(g_f - g_r)) / jnp.max(jnp.abs(g_r)))
+    return out
 
 
 def sweep_section(repeats: int, devices_check: bool) -> dict:
@@ -340,9 +386,15 @@ def sweep_section(repeats: int, devices_check: bool) -> dict:
     first = time.perf_counter() - t0
     from .sweep import group_by_length
     speed_steps = sum(len(g) * int(res.n_steps[g].max()) for g in group_by_length(res.n_steps, 4))
-    s = stats(run, max(1, repeats - 1))
+    kernel = numba_kernel()
+    if kernel is None:
+        s = stats(run, max(1, repeats - 1))
+        floor = None
+    else:  # the floor measured between the sweep's repeats, so that their ratio comes from one window
+        both = interleaved({"sweep": run, "floor": lambda: kernel(STEPS)}, max(1, repeats - 1))
+        s, floor = both["sweep"], per_step(both["floor"], STEPS)
     out = {"speeds": int(speeds.size), "speed_steps": int(speed_steps), "first_call_s": first, "seconds": s,
-           "us_per_speed_step": s["min"] * 1e6 / speed_steps}
+           "us_per_speed_step": s["min"] * 1e6 / speed_steps, "floor_us_per_step": floor}
     if devices_check:
         code = ("import jax; jax.config.update('jax_enable_x64', True); import numpy as np, time, vbi_jax as vj\n"
                 "v = np.linspace(100, 500, 256) / 3.6\n"
@@ -396,26 +448,123 @@ def scaling_section(modes, axles, repeats: int, steps: int = 2000, cars=()) -> d
 
 def memory_section(sizes) -> dict:
     """Compiled memory of value_and_grad (RMS body acceleration w.r.t. the PID gains) from XLA's memory
-    analysis (nothing is run): with the scan body rematerialised (the default) and without."""
-    veh, br = paper_bogie(), paper_bridge()
+    analysis (nothing is run): reverse mode with the scan body rematerialised (the default) and without,
+    and forward mode (the tuner's default).  The loss keeps the whole trajectory (as ``simulate``
+    returns it), so every column includes the O(steps) records of the forward pass."""
+    from .derivatives import value_and_grad_forward
+
     out = {}
-    for remat in (True, False):
+    for key, remat, forward in (("rematerialised", True, False), ("stored", False, False),
+                                ("forward", True, True)):
         rows = {}
         for steps in sizes:
-            def loss(controller, steps=steps):
-                from .simulate import plan_run
-                plan = plan_run(veh, br, controller, speed=SPEED, dt=DT, duration=steps * DT, n_modes=N_MODES)
-                tr = _rollout_core(veh, br, controller, SPEED, DT, plan.m_period, plan.initial_body,
-                                   n_steps=plan.n_steps, n_modes=N_MODES, unroll=2, remat=remat)
-                return jnp.sqrt(jnp.mean(tr.body_acc ** 2))
+            loss, gains = _gain_loss(steps, remat=remat)
+            vg = value_and_grad_forward(loss) if forward else jax.value_and_grad(loss)
             try:
-                compiled = jax.jit(jax.value_and_grad(loss)).lower(ctl.paper_pid()).compile()
+                compiled = jax.jit(vg).lower(gains).compile()
                 m = compiled.memory_analysis()
                 total = (m.temp_size_in_bytes + m.argument_size_in_bytes + m.output_size_in_bytes)
                 rows[str(steps)] = {"temp_bytes": int(m.temp_size_in_bytes), "total_gb": total / 1e9}
             except Exception as exc:  # noqa: BLE001  (an allocation the backend refuses is a result too)
                 rows[str(steps)] = {"error": f"{type(exc).__name__}: {str(exc)[:200]}"}
-        out["rematerialised" if remat else "stored"] = rows
+        out[key] = rows
+    return out
+
+
+_FREE_OPS = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast"}
+
+
+def loop_kernels(hlo_text: str) -> dict:
+    """The ``while`` loop of an optimised HLO module with the largest known trip count (the time loop of
+    a rollout): its trip count and the instructions of its body that run as kernels (thunks) — every
+    instruction but parameters, tuple plumbing, constants and bitcasts; a nested loop, call or
+    conditional counts as one.  With ``unroll`` steps per iteration the kernels per step are
+    ``kernels / unroll``.  Zero kernels when no such loop is found."""
+    import re
+
+    loops = re.findall(r'body=%([\w.\-]+).*?"known_trip_count":\{"n":"(\d+)"\}', hlo_text)
+    if not loops:
+        return {"trip_count": 0, "kernels": 0, "opcodes": {}}
+    body, trips = max(loops, key=lambda b: int(b[1]))
+    lines = hlo_text.split("\n")
+    start = next((i for i, line in enumerate(lines) if line.startswith(f"%{body} ")), None)
+    if start is None:
+        return {"trip_count": int(trips), "kernels": 0, "opcodes": {}}
+    opcodes: dict[str, int] = {}
+    for line in lines[start + 1:]:
+        if line.startswith("}"):
+            break
+        m = re.match(r"\s*(?:ROOT )?%\S+ = .*? ([a-z][a-z0-9\-]*)\(", line)
+        if m and m.group(1) not in _FREE_OPS:
+            opcodes[m.group(1)] = opcodes.get(m.group(1), 0) + 1
+    return {"trip_count": int(trips), "kernels": sum(opcodes.values()), "opcodes": opcodes}
+
+
+def _dispatch_calibration(repeats: int, steps: int = 20_000) -> dict:
+    """What one loop iteration of K tiny kernels costs on this runtime: a scan whose body chains K
+    dependent kernels (a 12-vector scaled and shifted by its own sum, a reduction XLA does not fuse into
+    the next link) and writes one output per step, as the rollout's loop does (so its buffers are as
+    large).  K = 3 stays within the executor's sequential limit (8 kernels per body); K = 5 and 33 run
+    through its concurrent executor, as the rollout's body does: the slope between them is the cost of
+    one kernel there."""
+    def make(k):
+        def body(x, _):
+            for _ in range(k):
+                x = x * 0.999999 + 1e-9 * jnp.sum(x)
+            return x, x[0]
+        return jax.jit(lambda x: jax.lax.scan(body, x, None, length=steps))
+
+    x = jnp.ones(12)
+    out: dict[str, Any] = {}
+    for k in (3, 5, 33):
+        f = make(k)
+        kernels = loop_kernels(f.lower(x).compile().as_text())["kernels"]
+        jax.block_until_ready(f(x))
+        out[str(k)] = {"kernels": kernels, "ns_per_iteration": stats(lambda: f(x), repeats)["min"] * 1e9 / steps}
+    lo, hi = out["5"], out["33"]
+    out["ns_per_kernel"] = (hi["ns_per_iteration"] - lo["ns_per_iteration"]) / max(1, hi["kernels"] - lo["kernels"])
+    return out
+
+
+def profile_section(repeats: int, batches=(1, 16, 143)) -> dict:
+    """What bounds the rollout and the sweep on this backend.
+
+    * kernels per RK4 step in the compiled time loop of the paper rollout (from its optimised HLO) times
+      the measured cost of one kernel launch: the part of a step spent dispatching kernels, however
+      little arithmetic they do (the numba floor runs a whole step as one compiled function);
+    * the vmapped rollout's cost per speed-step against the batch size (same steps, no length
+      groups): once the launches are shared by the batch, what is left is the arithmetic as XLA's CPU
+      emitter generates it for arrays whose minor dimension is 2–12."""
+    from .simulate import plan_run
+
+    veh, br, c = paper_bogie(), paper_bridge(), ctl.paper_pid()
+    unroll = 2  # simulate's default
+    fn = jax.jit(lambda: simulate(veh, br, c, speed=SPEED, dt=DT, duration=STEPS * DT, unroll=unroll).body_acc)
+    loop = loop_kernels(fn.lower().compile().as_text())
+    calib = _dispatch_calibration(repeats)
+    out: dict[str, Any] = {"unroll": unroll, "loop": loop, "kernels_per_step": loop["kernels"] / unroll,
+                           "calibration": calib}
+    # the runtime's cost of this loop's kernels at the calibrated rate, per step
+    out["dispatch_us_per_step"] = loop["kernels"] * calib["ns_per_kernel"] * 1e-3 / unroll
+    from .derivatives import value_and_grad_forward
+
+    loss, gains = _gain_loss()
+    fm = loop_kernels(jax.jit(value_and_grad_forward(loss)).lower(gains).compile().as_text())
+    out["forward_mode_kernels_per_step"] = fm["kernels"] / unroll
+    steps = 10_000
+    plan = plan_run(veh, br, c, speed=SPEED, dt=DT, duration=steps * DT, n_modes=N_MODES)
+
+    def one(v):
+        return _rollout_core(veh, br, c, v, DT, plan.m_period, plan.initial_body, n_steps=steps, n_modes=N_MODES,
+                             unroll=unroll).body_acc
+
+    batched = jax.jit(jax.vmap(one))
+    out["batch_us_per_speed_step"] = {}
+    for b in batches:
+        speeds = jnp.linspace(50.0, 150.0, b)
+        jax.block_until_ready(batched(speeds))
+        out["batch_us_per_speed_step"][str(b)] = stats(lambda: batched(speeds), max(1, repeats - 2))["min"] * 1e6 / (
+            steps * b)
     return out
 
 
@@ -487,6 +636,7 @@ def run(full: bool = False, repeats: int | None = None, log: Callable[[str], Non
              ("baselines", lambda: baselines_section(repeats, 3000 if full else 1000,
                                                      (1e-5, 1e-6, 1e-7, 1e-8, 1e-9) if full else (1e-6, 1e-8))),
              ("gradient", lambda: gradient_section(repeats)),
+             ("profile", lambda: profile_section(repeats)),
              ("sweep", lambda: sweep_section(repeats, devices_check=full)),
              ("scaling", lambda: scaling_section((4, 8, 16, 32, 64, 128) if full else (4, 16, 64),
                                                  (2, 8, 32) if full else (2, 8), repeats,
@@ -508,24 +658,37 @@ def ratios(res: dict) -> dict:
     fw = res["rollout"]["us_per_step"]["min"]
     floor = res["baselines"].get("numba_rk4", {}).get("us_per_step", {}).get("min")
     scipy_s = res["baselines"].get("scipy_rk45", {}).get("seconds", {}).get("min")
-    mem = res["memory"].get("rematerialised", {}).get("1000000", {}).get("total_gb")
+    mem = res["memory"].get("forward", {}).get("1000000", {}).get("total_gb")
+    # Ratios use the measurements taken in alternation with their reference (the rollout beside the
+    # floor, the gradients beside the loss); the floor is the fastest of all its runs in this run (the
+    # baselines' and those between the sweep's repeats): the least disturbed, a conservative denominator.
+    fw_paired = res["baselines"].get("rollout_interleaved", {}).get("us_per_step", {}).get("min")
+    sweep_floor = (res["sweep"].get("floor_us_per_step") or {}).get("min")
+    if floor and sweep_floor:
+        floor = min(floor, sweep_floor)
+    fw_ref = fw_paired or fw  # the rollout beside the floor where measured
+    g = res["gradient"]
     values = {
-        "rollout_over_floor": fw / floor if floor else None,
-        "grad_over_forward": res["gradient"]["us_per_step"]["min"] / fw,
+        "rollout_over_floor": fw_paired / floor if floor and fw_paired else None,
+        "grad_over_forward": g["forward"]["us_per_step"]["min"] / g["value"]["us_per_step"]["min"],
         "sweep_over_floor": res["sweep"]["us_per_speed_step"] / floor if floor else None,
-        "scipy_over_rollout": scipy_s / (fw * STEPS * 1e-6) if scipy_s else None,
+        "scipy_over_rollout": scipy_s / (fw_ref * STEPS * 1e-6) if scipy_s else None,
         "modes_exponent": res["scaling"]["n_modes_exponent"],
         "grad_memory_1e6_gb": mem,
     }
-    out = {}
+    out = {"floor_us_per_step": {"label": "compiled scalar floor used for the ratios [µs/step]", "value": floor}}
     for key, value in values.items():
         label, op, goal = GOALS[key]
         met = None if value is None else (value <= goal if op == "<=" else value >= goal)
         out[key] = {"label": label, "value": value, "goal": f"{op} {goal:g}", "met": met}
     out["numpy_over_rollout"] = {"label": "numpy RK4 loop / single rollout",
-                                 "value": res["baselines"]["numpy_rk4"]["us_per_step"]["min"] / fw}
+                                 "value": res["baselines"]["numpy_rk4"]["us_per_step"]["min"] / fw_ref}
+    out["scipy_over_floor"] = {"label": "scipy RK45 (matched accuracy) / compiled scalar floor",
+                               "value": scipy_s / (floor * STEPS * 1e-6) if scipy_s and floor else None}
+    out["reverse_grad_over_forward"] = {"label": "value_and_grad by reverse mode / forward",
+                                        "value": g["reverse"]["us_per_step"]["min"] / g["value"]["us_per_step"]["min"]}
     out["sweep_over_rollout"] = {"label": "sweep per speed-step / single rollout per step",
-                                 "value": res["sweep"]["us_per_speed_step"] / fw}
+                                 "value": res["sweep"]["us_per_speed_step"] / fw_ref}
     return out
 
 
@@ -548,7 +711,9 @@ def markdown(res: dict) -> str:
              f"Written by `vbi-jax bench{' --full' if res['full'] else ''}` ({res['wall_time_s']:.0f} s). Machine: "
              f"{m['processor']}, {m['cpus']} CPUs, {m['devices']} × {m['backend']}, jax {m['jax']}, {m['dtype']}. "
              f"Case: {res['case']}. Figures: median (min–max) of repeats after compilation; ratios from the minima, "
-             "all measured in this run.", "",
+             "all measured in this run: the rollout in alternation with the numba floor, the gradients with the "
+             "loss alone, and the floor taken as the fastest of all its runs here "
+             f"({num(r['floor_us_per_step']['value'])} µs/step: a conservative denominator on a shared machine).", "",
              "## Goals", "", "| figure | measured | goal | met |", "|---|---|---|---|"]
     for key in GOALS:
         row = r[key]
@@ -563,6 +728,11 @@ def markdown(res: dict) -> str:
               f"({r['numpy_over_rollout']['value']:.0f}× the rollout; same trajectory to "
               f"{b['numpy_rk4']['max_rel_diff_vs_rollout']:.1e})."]
     nb = b.get("numba_rk4", {})
+    ri = b.get("rollout_interleaved")
+    if ri:
+        lines.append(f"- the rollout and the numba floor below, measured in alternation ({nb['us_per_step']['repeats']} "
+                     f"rounds; the ratio in the table): {ri['us_per_step']['min']:.3g} against "
+                     f"{nb['us_per_step']['min']:.3g} µs/step.")
     lines.append(f"- numba scalar RK4 (the compiled floor): {nb['us_per_step']['min']:.3g} µs/step, same trajectory "
                  f"to {nb['max_rel_diff_vs_rollout']:.1e} until the front axle leaves the span (then "
                  f"{nb['max_rel_diff_after_exit']:.1e}: an RK4 stage at exactly ξ = L rounds to the other side)."
@@ -573,19 +743,28 @@ def markdown(res: dict) -> str:
         lines.append(f"- scipy solve_ivp RK45 at rtol {sp['rtol']:g} ({sp['matched']}; our RK4's error "
                      f"{sp['rk4_rel_error']:.1e}; tried rtol → error: {tried}): "
                      f"{sp['seconds']['min']:.3g} s for the record.")
-    g = res["gradient"]["us_per_step"]
-    lines += [f"- value_and_grad (RMS body acceleration w.r.t. the PID gains): {g['min']:.3g} µs/step, "
-              f"{r['grad_over_forward']['value']:.2f}× forward, compile {res['gradient']['compile_s']:.1f} s.",
+    gr = res["gradient"]
+    gf, grv = gr["forward"], gr["reverse"]
+    lines += [f"- value_and_grad of the RMS body acceleration w.r.t. the {gr['parameters']} PID gains by forward "
+              f"mode (`vbi_jax.derivatives`, the tuner's default up to 16 coordinates): "
+              f"{gf['us_per_step']['min']:.3g} µs/step, {r['grad_over_forward']['value']:.2f}× forward, compile "
+              f"{gf['compile_s']:.1f} s; by reverse mode (rematerialised scan): {grv['us_per_step']['min']:.3g} "
+              f"µs/step, {r['reverse_grad_over_forward']['value']:.2f}× forward, compile {grv['compile_s']:.1f} s; "
+              f"the two gradients agree to {gr['max_rel_diff']:.1e}. The loss alone, forward and reverse mode are "
+              f"measured in alternation (the loss: {gr['value']['us_per_step']['min']:.3g} µs/step).",
               "", "## Sweep", ""]
     s = res["sweep"]
     lines.append(f"- {s['speeds']} speeds, PID, 4 length groups: {s['seconds']['min']:.3g} s "
                  f"({s['us_per_speed_step']:.3g} µs per speed-step = {r['sweep_over_rollout']['value']:.2f}× the "
-                 f"single rollout's per step; first call with compilation {s['first_call_s']:.1f} s).")
+                 f"single rollout's per step; first call with compilation {s['first_call_s']:.1f} s)"
+                 + (f"; the numba floor measured between its repeats: {s['floor_us_per_step']['min']:.3g} µs/step."
+                    if s.get("floor_us_per_step") else "."))
     if "two_devices" in s:
         d = s["two_devices"]
         lines.append(f"- two forced CPU devices ({d.get('case', '')}): "
                      + (f"{d['one_device_s']:.2f} s → {d['two_devices_s']:.2f} s, {d['speed_up']:.2f}× speed-up"
                         if "speed_up" in d else f"failed: {d.get('error')}"))
+    lines += profile_lines(res)
     sc = res["scaling"]
 
     def scaling_rows(label, key, high=True):
@@ -601,10 +780,14 @@ def markdown(res: dict) -> str:
               *scaling_rows("axles (moving forces)", "axles", high=False),
               *scaling_rows("axles (trains of full cars, 4 per car)", "train_axles"),
               "## Memory of value_and_grad (XLA memory analysis, GB)", "",
-              "| steps | rematerialised scan body (default) | stored intermediates |", "|---|---|---|"]
+              "| steps | forward mode (the tuner's) | reverse, rematerialised scan body | reverse, stored "
+              "intermediates |", "|---|---|---|---|"]
     mem = res["memory"]
     for steps in mem["rematerialised"]:
-        lines.append(f"| {int(steps):,} | {gb(mem['rematerialised'][steps])} | {gb(mem['stored'][steps])} |")
+        lines.append(f"| {int(steps):,} | {gb(mem['forward'][steps])} | {gb(mem['rematerialised'][steps])} | "
+                     f"{gb(mem['stored'][steps])} |")
+    lines += ["", "The loss keeps the whole trajectory, so each column includes the forward pass's "
+              "O(steps) records; the tuner's windowed metrics reduce chunk by chunk instead."]
     p = res["precision"]
     lines += ["", "## float32 against float64", "",
               f"float64 {p['float64_us_per_step']:.3g} µs/step, float32 {p['float32_us_per_step']:.3g} µs/step; "
@@ -623,6 +806,68 @@ def markdown(res: dict) -> str:
         lines.append(f"failed: {t.get('error')}")
     lines.append("")
     return "\n".join(lines)
+
+
+def profile_lines(res: dict) -> list[str]:
+    """The markdown of :func:`profile_section`: what bounds the rollout, the sweep and the scipy ratio."""
+    pr = res.get("profile")
+    if not pr:
+        return []
+    r = res["ratios"]
+    paired = res["baselines"].get("rollout_interleaved")  # the rollout measured beside the floor
+    fw = (paired or res["rollout"])["us_per_step"]["min"]
+    floor = r["floor_us_per_step"]["value"]
+    cal = pr["calibration"]
+    ns = cal["ns_per_kernel"]
+    ops = ", ".join(f"{n} {k}" for k, n in sorted(pr["loop"]["opcodes"].items()))
+    lines = ["", "## What bounds the figures (profile, this run)", "",
+             f"- **Single rollout: the runtime's cost per kernel.** The compiled time loop runs "
+             f"{pr['kernels_per_step']:.1f} kernels per RK4 step ({ops} per {pr['unroll']}-step iteration, from the "
+             "optimised HLO). XLA's CPU runtime executes a loop body of more than 8 kernels that touches large "
+             "buffers (the scan's inputs and outputs) through its concurrent executor. Measured here with a "
+             "scan of K chained tiny kernels writing one output per step: "
+             f"{cal['3']['kernels']} kernels per iteration {cal['3']['ns_per_iteration']:.0f} ns (sequential), "
+             f"{cal['5']['kernels']} kernels {cal['5']['ns_per_iteration']:.0f} ns, {cal['33']['kernels']} kernels "
+             f"{cal['33']['ns_per_iteration']:.0f} ns: {ns:.0f} ns per kernel in the concurrent executor (and a "
+             "jump as the body passes 8 kernels). At that rate the rollout's kernels cost "
+             f"{pr['dispatch_us_per_step']:.2f} µs per step against the {fw:.2f} µs measured, however little "
+             "arithmetic they do."]
+    if floor:
+        lines[-1] += (f" The numba floor ({floor:.2f} µs) runs the whole step as one function: the runtime's "
+                      f"share alone is {pr['dispatch_us_per_step'] / floor:.2f}× it, so the rollout approaches the "
+                      "floor only with the step in fewer kernels than XLA's CPU fusion passes form (the mode shapes are already tabulated outside the loop; measured "
+                      "outside this run, unrolling the scan 1, 2, 4 or 8 times gave 23, 19.5, 17.8 and 16.9 "
+                      "kernels per step, by sharing the carry copies and the loop bookkeeping, and was not "
+                      "faster beyond 2).")
+    fmk = pr.get("forward_mode_kernels_per_step")
+    if fmk:
+        lines.append(f"- **Forward-mode gradient: kernels again.** Carrying the three tangents, the time loop runs "
+                     f"{fmk:.1f} kernels per step against the rollout's {pr['kernels_per_step']:.1f}: "
+                     f"{fmk / pr['kernels_per_step']:.2f}× the kernels before any arithmetic (measured "
+                     f"{r['grad_over_forward']['value']:.2f}× the forward time); reverse mode adds a backward scan "
+                     f"and the rematerialised forward ({r['reverse_grad_over_forward']['value']:.2f}×).")
+    b = pr["batch_us_per_speed_step"]
+    sizes = list(b)
+    lines.append("- **Sweep: arithmetic as emitted.** The vmapped rollout (10 000 steps, no length groups) costs "
+                 + ", ".join(f"{b[k]:.2f}" for k in sizes) + " µs per speed-step at "
+                 + ", ".join(sizes) + f" speeds. The runtime's cost of the same ~{pr['kernels_per_step']:.0f} "
+                 f"kernels per step shared by {sizes[-1]} speeds is "
+                 f"{pr['dispatch_us_per_step'] / float(sizes[-1]) * 1e3:.0f} ns per speed-step; the rest is the kernels' arithmetic on arrays whose minor dimension is a state of "
+                 "2–12 entries (the batch is major), in fused loops over (speed, entry) elements that evaluate "
+                 "shared sub-expressions inside them (the modal right-hand side's fusion computes both contact "
+                 "loads within its loop over (speed, mode))."
+                 + (f" The sweep goal ({0.35 * floor:.2f} µs per speed-step) asks for ~3× the compiled scalar "
+                    "floor's throughput: SIMD over speeds, which this layout does not give." if floor else ""))
+    sp = res["baselines"].get("scipy_rk45", {})
+    if "seconds" in sp and floor:
+        nfev = next((t["nfev"] for t in sp["tried"] if t["rtol"] == sp["rtol"]), None)
+        need = sp["seconds"]["min"] / 50 / STEPS * 1e6
+        lines.append(f"- **scipy at matched accuracy: adaptive steps.** RK45 at rtol {sp['rtol']:g} needs "
+                     f"{nfev} right-hand-side evaluations for the record, against RK4's {4 * STEPS:,} at dt = {DT:g} "
+                     f"s, and takes {r['scipy_over_floor']['value']:.1f}× the compiled floor. A ratio of 50 would "
+                     f"need {need:.3f} µs per step, {floor / need:.1f}× below the compiled floor itself: out of "
+                     "reach of any fixed-step RK4 at this dt on this CPU.")
+    return lines
 
 
 def write(res: dict, out: str | os.PathLike = "results") -> list[Path]:

@@ -122,6 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--window", choices=("record", "crossing"), default="record",
                    help="samples the objective is taken over: the whole record (crossing + 1 s) or the crossing")
     t.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs")
+    t.add_argument("--gradient", choices=("auto", "forward", "reverse"), default="auto",
+                   help="how the cost's gradient is computed: forward mode (one rollout carrying a tangent per "
+                        "gain), reverse mode, or auto: forward up to 16 tuned gains")
     t.add_argument("--max-steps", type=int, default=50, help="optimiser iterations")
     t.add_argument("--rtol", type=float, default=1e-4, help="stop when a step improves the cost by less")
     t.add_argument("--perturb-mass", type=float, default=0.0,
@@ -406,7 +409,7 @@ def cmd_tune(args) -> int:
                          max_steps=args.max_steps, rtol=args.rtol, per_actuator=args.per_actuator,
                          penalty=args.penalty, dt=args.dt, n_modes=args.modes, progress=not args.quiet,
                          scenarios=scenarios, reduction=args.reduction, checkpoint=checkpoint,
-                         checkpoint_every=args.checkpoint_every, resume=args.resume)
+                         checkpoint_every=args.checkpoint_every, resume=args.resume, gradient=args.gradient)
     reference = vj.paper_pid() if args.controller != "pid" else None
     paths = report.write_tune(result, out, vehicle, bridge, reference=reference,
                               label=f"tuned {args.controller}")
@@ -460,11 +463,31 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+CACHE_ENV = "VBI_JAX_CACHE"
+
+
+def compilation_cache_dir(environ=None) -> str | None:
+    """Where the command line keeps XLA's compiled programs between runs: ``$VBI_JAX_CACHE``, else
+    ``$XDG_CACHE_HOME/vbi-jax/xla`` (``~/.cache/vbi-jax/xla``); None if ``VBI_JAX_CACHE`` is ``off``."""
+    environ = os.environ if environ is None else environ
+    value = environ.get(CACHE_ENV)
+    if value is not None:
+        return None if value.strip().lower() in ("", "off", "0", "no", "false") else value
+    base = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "vbi-jax", "xla")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     import jax
 
     jax.config.update("jax_enable_x64", not args.float32)
+    cache = compilation_cache_dir()
+    if cache is not None and args.command != "bench":  # bench measures compilation: never from a cache
+        # A second run of the same problem loads its compiled programs instead of compiling them
+        # (a cold `vbi-jax tune` at 300 km/h: 13 s, then 6 s here).
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     try:
         return {"simulate": cmd_simulate, "sweep": cmd_sweep, "tune": cmd_tune, "bench": cmd_bench,
                 "reproduce": cmd_reproduce}[args.command](args)
