@@ -50,16 +50,11 @@ GOALS = {
 
 def stats(fn: Callable, repeats: int) -> dict:
     """Run ``fn`` (blocking on its result) ``repeats`` times: median, min, max [s]."""
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t0)
-    return {"median": float(np.median(ts)), "min": float(min(ts)), "max": float(max(ts)), "repeats": repeats}
+    return interleaved({"fn": fn}, repeats)["fn"]
 
 
 def interleaved(fns: dict, repeats: int) -> dict:
-    """``stats`` of several functions measured in alternation (one run of each per round), so that a
+    """:func:`stats` of several functions measured in alternation (one run of each per round), so that a
     shared machine's drift reaches all of them alike: their ratios are then formed from one window."""
     ts: dict = {k: [] for k in fns}
     for _ in range(repeats):
@@ -372,7 +367,7 @@ def gradient_section(repeats: int) -> dict:
     times = interleaved({k: (lambda fn=fn: fn(gains)) for k, fn in fns.items()}, repeats)
     for mode in fns:
         out[mode]["us_per_step"] = per_step(times[mode], STEPS)
-    (_, g_f), (_, g_r) = jax.jit(value_and_grad_forward(loss))(gains), jax.jit(jax.value_and_grad(loss))(gains)
+    (_, g_f), (_, g_r) = fns["forward"](gains), fns["reverse"](gains)
     out["max_rel_diff"] = float(jnp.max(jnp.abs(g_f - g_r)) / jnp.max(jnp.abs(g_r)))
     return out
 
