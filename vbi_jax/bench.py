@@ -357,12 +357,13 @@ def gradient_section(repeats: int) -> dict:
 
     loss, gains = _gain_loss()
     out: dict[str, Any] = {"parameters": int(gains.size)}
-    fns = {"value": jax.jit(loss), "forward": jax.jit(value_and_grad_forward(loss)),
-           "reverse": jax.jit(jax.value_and_grad(loss))}
-    for mode, fn in fns.items():
+    fns = {}
+    for mode, f in (("value", loss), ("forward", value_and_grad_forward(loss)), ("reverse", jax.value_and_grad(loss))):
         t0 = time.perf_counter()
-        jax.block_until_ready(fn(gains))
-        out[mode] = {"compile_s": time.perf_counter() - t0}
+        compiled = jax.jit(f).lower(gains).compile()  # compiled once: timed here, profiled, then run
+        out[mode] = {"compile_s": time.perf_counter() - t0,
+                     "kernels_per_step": loop_kernels(compiled.as_text())["kernels"] / 2}  # simulate's unroll 2
+        fns[mode] = compiled
     # the loss alone, forward and reverse mode in alternation: their ratios come from one window
     times = interleaved({k: (lambda fn=fn: fn(gains)) for k, fn in fns.items()}, repeats)
     for mode in fns:
@@ -541,11 +542,6 @@ def profile_section(repeats: int, batches=(1, 16, 143)) -> dict:
                            "calibration": calib}
     # the runtime's cost of this loop's kernels at the calibrated rate, per step
     out["dispatch_us_per_step"] = loop["kernels"] * calib["ns_per_kernel"] * 1e-3 / unroll
-    from .derivatives import value_and_grad_forward
-
-    loss, gains = _gain_loss()
-    fm = loop_kernels(jax.jit(value_and_grad_forward(loss)).lower(gains).compile().as_text())
-    out["forward_mode_kernels_per_step"] = fm["kernels"] / unroll
     steps = 10_000
     plan = plan_run(veh, br, c, speed=SPEED, dt=DT, duration=steps * DT, n_modes=N_MODES)
 
@@ -834,7 +830,7 @@ def profile_lines(res: dict) -> list[str]:
                       "outside this run, unrolling the scan 1, 2, 4 or 8 times gave 23, 19.5, 17.8 and 16.9 "
                       "kernels per step, by sharing the carry copies and the loop bookkeeping, and was not "
                       "faster beyond 2).")
-    fmk = pr.get("forward_mode_kernels_per_step")
+    fmk = res["gradient"]["forward"].get("kernels_per_step")  # counted where the gradient was compiled
     if fmk:
         lines.append(f"- **Forward-mode gradient: kernels again.** Carrying the three tangents, the time loop runs "
                      f"{fmk:.1f} kernels per step against the rollout's {pr['kernels_per_step']:.1f}: "
