@@ -79,3 +79,20 @@ def test_wheel_inertia_is_in_the_model():
     no_inertia = vj.simulate(light, bridge, speed=SPEED, duration=1.0)
     rel = float(jnp.max(jnp.abs(full.midspan - no_inertia.midspan)) / jnp.max(jnp.abs(full.midspan)))
     assert 1e-5 < rel < 1e-2
+
+
+def test_blocked_time_loop_equals_the_flat_loop():
+    """``simulate`` runs its time loop in blocks of steps sized for XLA's sequential executor; the
+    sweeps and the tuner run one flat loop.  Same arithmetic in the same order: equal to rounding."""
+    from vbi_jax import controllers
+    from vbi_jax.simulate import _rollout, inner_steps, plan_run
+
+    assert inner_steps(16, 22, 8) == 2 and inner_steps(16, 22, 4) == 4 and inner_steps(40, 22, 8) == 1
+    veh, br, c = vj.paper_bogie(), vj.paper_bridge(), controllers.paper_pid()
+    blocked = vj.simulate(veh, br, c, speed=SPEED, dt=1e-4, duration=0.8, n_modes=4)
+    plan = plan_run(veh, br, c, speed=SPEED, dt=1e-4, duration=0.8, n_modes=4)
+    flat = _rollout(veh, br, c, SPEED, 1e-4, plan.m_period, tuple(plan.initial_body), n_steps=plan.n_steps,
+                    n_modes=4, unroll=2, inner=1)
+    for name in ("body_acc", "modal", "force", "contact_force"):
+        a, b = np.asarray(getattr(blocked, name)), np.asarray(getattr(flat, name))
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.abs(b).max(), err_msg=name)

@@ -376,7 +376,8 @@ def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: fl
         vehicle, bridge, controller, speed, dt, initial_body, track = cast(
             (vehicle, bridge, controller, speed, dt, initial_body, track))
     traj = _rollout(vehicle, bridge, controller, speed, dt, plan.m_period, tuple(initial_body),
-                    n_steps=plan.n_steps, n_modes=n_modes, unroll=unroll, track=track, approach=approach)
+                    n_steps=plan.n_steps, n_modes=n_modes, unroll=unroll, track=track, approach=approach,
+                    inner=None)
     if check:
         raise_if_failed(traj.status, traj.failed_step, dt)
     return traj
@@ -526,14 +527,35 @@ def deck_points(bridge, dtype):
     return jnp.asarray(DECK_POINTS, dtype) * bridge.L
 
 
+SEQUENTIAL_BUFFER_BYTES = 512
+"""XLA's CPU runtime runs a loop body on its cheap sequential executor when every buffer its kernels
+touch is at most this many bytes (or the body has at most 8 kernels); otherwise on its concurrent
+executor, at about 87 ns per kernel on this project's CPU against 5 ns (``vbi-jax bench``'s profile)."""
+
+
+def inner_steps(record_size: int, stage_size: int, itemsize: int) -> int:
+    """Steps per inner block of the time loop: the largest power of two ≤ 4 for which the block's
+    records (``record_size`` values per step) and each stage's geometry rows (``stage_size`` values
+    per step) fit in :data:`SEQUENTIAL_BUFFER_BYTES`; 1 (a flat loop) when even two do not."""
+    k = 4
+    while k > 1 and k * max(record_size, stage_size) * itemsize > SEQUENTIAL_BUFFER_BYTES:
+        k //= 2
+    return k
+
+
 def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body, *, n_steps: int, n_modes: int,
                   unroll: int, window=None, geometry_chunk: int | None = None, track=None, approach=0.0,
-                  remat: bool = True):
+                  remat: bool = True, inner: int | None = 1):
     """The rollout.  ``window is None``: returns the :class:`Trajectory`.  Otherwise ``window =
     (t0, t1, n_valid)`` and it returns :class:`RunMetrics` over the samples ``k < n_valid`` with
     ``t0 <= t_k <= t1``, accumulated chunk by chunk so that memory does not grow with ``n_steps``.
     ``remat`` (static): rematerialise each step in reverse mode (the default: only the carry is stored
-    per step); ``False`` stores every step's intermediates — a benchmarking option (``vbi-jax bench``)."""
+    per step); ``False`` stores every step's intermediates — a benchmarking option (``vbi-jax bench``).
+    ``inner`` (static): steps per inner block of the time loop (1: one flat loop; None: chosen by
+    :func:`inner_steps`, which pays only for unbatched rollouts — under ``vmap`` or forward-mode
+    tangents the blocks' buffers outgrow the sequential executor's limit, so the sweeps and the tuner
+    keep 1).  Every choice computes the same arithmetic in the same order (in the paper case the
+    results are bit-identical)."""
     # One floating dtype for everything (a float32 leaf among float64 ones would break the scan carry).
     floats = [x for x in jax.tree_util.tree_leaves((vehicle, bridge, controller, speed, dt, initial_body))
               if jnp.issubdtype(jnp.result_type(x), jnp.floating)]
@@ -564,26 +586,40 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
             return demand
         return jnp.clip(demand, -settings.force_limit, settings.force_limit)
 
-    # Time-only data (mode shapes at the axles, Woodbury weights) at the three stage instants of
-    # every step is computed outside the time loop, vectorised over a chunk of steps, one packed
-    # array per step; chunks bound its memory.  Its derivatives are then vectorised too.
+    # Time-only data (mode shapes at the axles, Woodbury weights) at the stage instants of every step
+    # is computed outside the time loop, vectorised over a chunk of steps, one packed array per step;
+    # chunks bound its memory.  Its derivatives are then vectorised too.  A step's last stage
+    # (t + dt) is the next step's first, so only the mid and end stages are tabulated and the end
+    # row is carried into the next step.
+    def stage_rows(t):
+        """Packed geometry rows at the instants ``t`` (any shape)."""
+        flat = t.reshape(-1)
+        rows = pack_geometry(jax.vmap(lambda tt: geometry_fast(system, tt))(flat))
+        return jax.tree_util.tree_map(lambda a: a.reshape(t.shape + a.shape[1:]), rows)
+
     def step_rows(ks):
-        t3 = ks.astype(dtype)[:, None] * dt + stage_offsets[None, :]
-        return pack_geometry(jax.vmap(jax.vmap(lambda tt: geometry_fast(system, tt)))(t3))
+        return stage_rows(ks.astype(dtype)[:, None] * dt + stage_offsets[None, 1:])
 
     # per stage: m rows of phi | dphi | on [| rail], and the m × m Woodbury weights or the n × n inverse
-    row_size = 3 * (m * (2 * n_modes + 1 + (0 if track is None else 3)) + (m * m if m <= n_modes else n_modes**2))
+    stage_size = m * (2 * n_modes + 1 + (0 if track is None else 3)) + (m * m if m <= n_modes else n_modes**2)
+    row_size = 2 * stage_size
     chunk = geometry_chunk or max(1, min(n_steps, GEOMETRY_CHUNK_ELEMENTS // row_size))
     chunk = min(chunk, n_steps)
     n_chunks = -(-n_steps // chunk)
+    record_size = ns + 2 * nu
+    inner = inner_steps(record_size, stage_size, jnp.dtype(dtype).itemsize) if inner is None else inner
+    inner = inner if inner > 1 and chunk % inner == 0 else 1
 
-    def body(carry, xs):
-        k, row = xs
-        x, force0, demand, cstate = carry
+    def body(carry, row):
+        x, force0, demand, cstate, start, k = carry
         t = k.astype(dtype) * dt
-        stage = (lambda i: (row[0][i], row[1][i])) if isinstance(row, tuple) else (lambda i: row[i])
-        g0, g_mid, g_end = (unpack_geometry(stage(i), t + stage_offsets[i], n_modes, rail=track is not None)
-                            for i in range(3))
+        rail = track is not None
+        if isinstance(row, list):  # [mid, end], each one stage's packed rows
+            stage = row.__getitem__
+        else:  # the stages along the leading axis
+            stage = lambda i: jax.tree_util.tree_map(lambda a: a[i], row)  # noqa: E731
+        g0 = unpack_geometry(start, t, n_modes, rail=rail)
+        g_mid, g_end = (unpack_geometry(stage(i), t + stage_offsets[i + 1], n_modes, rail=rail) for i in range(2))
         kin = observe(system, x, g0)
         new_demand, new_cstate = controller.command(cstate, kin, ctx)
         new_demand = jnp.asarray(new_demand, dtype)
@@ -596,7 +632,7 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
         x_next = step_rk4(x, dt, ((g0, f0), (g_mid, f_mid), (g_end, f_end)))
         # Record only the state, the force and the raw demand (one small write per step); everything
         # derived from them (the saturated demand included) is evaluated after the loop, vectorised.
-        return (x_next, f_end, demand, cstate), jnp.concatenate([x, f0, demand])
+        return (x_next, f_end, demand, cstate, stage(1), k + 1), jnp.concatenate([x, f0, demand])
 
     # Rematerialise each step in the backward pass: reverse mode then stores only the carry per
     # step instead of dozens of stacked intermediates (each a separate write and read per step).
@@ -606,7 +642,18 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
         ks = c * chunk + jnp.arange(chunk)
         # The barrier keeps XLA from sinking the vectorised geometry back into the loop body.
         rows = jax.lax.optimization_barrier(step_rows(ks))
-        return jax.lax.scan(step, carry, (ks, rows), unroll=unroll)
+        if inner == 1:
+            return jax.lax.scan(step, carry, rows, unroll=unroll)
+        # Blocks of ``inner`` steps, each an inner loop whose every buffer is at most 512 bytes: XLA's
+        # CPU runtime then runs both loop bodies on its sequential executor (see inner_steps).
+        stages = [jax.tree_util.tree_map(lambda a: a[:, i].reshape((chunk // inner, inner) + a.shape[2:]), rows)
+                  for i in range(2)]
+
+        def block(carry, xs):
+            return jax.lax.scan(lambda c, r: step(c, list(r)), carry, tuple(xs))
+
+        carry, records = jax.lax.scan(block, carry, stages)
+        return carry, records.reshape((chunk,) + records.shape[2:])
 
     def derived(records, ks):
         """Per-sample outputs of a block of records (k = ks).  The step-start geometry is recomputed
@@ -622,7 +669,8 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
     def modal_acc(ev):
         return ev.xdot[:, 2 * nb + n_modes:]
 
-    carry0 = (x0, zero_force, zero_force, controller.init(ctx))
+    carry0 = (x0, zero_force, zero_force, controller.init(ctx),
+              jax.tree_util.tree_map(lambda a: a[0], stage_rows(jnp.zeros((1,), dtype))), jnp.zeros((), jnp.int32))
 
     if window is not None:
         t0, t1, n_valid = window
@@ -700,4 +748,5 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
                       modal_acc=modal_acc(ev), wheel_acc=ev.wheel_acc)
 
 
-_rollout = jax.jit(_rollout_core, static_argnames=("n_steps", "n_modes", "unroll", "geometry_chunk", "remat"))
+_rollout = jax.jit(_rollout_core, static_argnames=("n_steps", "n_modes", "unroll", "geometry_chunk", "remat",
+                                                  "inner"))
