@@ -42,3 +42,20 @@ def test_loop_kernel_count_reads_the_time_loop_of_compiled_hlo():
     assert one["trip_count"] == nine["trip_count"] == 777
     assert 1 <= one["kernels"] < nine["kernels"] and nine["kernels"] >= 9
     assert loop_kernels("HloModule empty") == {"trip_count": 0, "kernels": 0, "opcodes": {}}
+
+    # A blocked loop: 300 outer iterations of an inner scan of 3 steps; kernels per step count the inner
+    # body's kernels 3 times per outer iteration, the nested loop itself not.
+    from vbi_jax.bench import kernels_per_step
+
+    def inner(x, _):
+        for _ in range(9):
+            x = x * 0.5 + jnp.sum(x)
+        return x, None
+
+    blocked = jax.jit(lambda x: jax.lax.scan(lambda c, _: (jax.lax.scan(inner, c, None, length=3)[0], None), x, None,
+                                             length=300)[0]).lower(jnp.ones(5)).compile().as_text()
+    loop = loop_kernels(blocked)
+    assert loop["trip_count"] == 300 and loop["inner"]["trip_count"] == 3 and loop["inner"]["kernels"] >= 9
+    assert loop["kernels_per_iteration"] == loop["kernels"] - 1 + 3 * loop["inner"]["kernels"]
+    assert kernels_per_step(loop, 900) == loop["kernels_per_iteration"] / 3
+    assert one["inner"] is None and kernels_per_step(one, 777) == one["kernels"]

@@ -31,7 +31,9 @@ E0 = float(vj.paper_bridge().E)
 def test_rollout_gradient_equals_reverse_mode_and_central_differences():
     value, grad = jax.jit(value_and_grad_forward(rms_acc))(THETA, E0)
     rvalue, rgrad = jax.jit(jax.value_and_grad(rms_acc))(THETA, E0)
-    assert float(value) == float(rvalue)  # one primal computation, the same one
+    # One primal computation, the same arithmetic (XLA may fuse it differently beside the tangents:
+    # the last bits).
+    np.testing.assert_allclose(float(value), float(rvalue), rtol=1e-14)
     # Forward and reverse accumulate the same chain rule in another order: rounding only.
     np.testing.assert_allclose(grad, rgrad, rtol=1e-10, atol=1e-14 * float(jnp.max(jnp.abs(rgrad))))
     # Central differences in log gains, step 1e-5: truncation ~1e-10, round-off ~1e-16/1e-5 relative.

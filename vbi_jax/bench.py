@@ -362,7 +362,7 @@ def gradient_section(repeats: int) -> dict:
         t0 = time.perf_counter()
         compiled = jax.jit(f).lower(gains).compile()  # compiled once: timed here, profiled, then run
         out[mode] = {"compile_s": time.perf_counter() - t0,
-                     "kernels_per_step": loop_kernels(compiled.as_text())["kernels"] / 2}  # simulate's unroll 2
+                     "kernels_per_step": kernels_per_step(loop_kernels(compiled.as_text()), STEPS)}
         fns[mode] = compiled
     # the loss alone, forward and reverse mode in alternation: their ratios come from one window
     times = interleaved({k: (lambda fn=fn: fn(gains)) for k, fn in fns.items()}, repeats)
@@ -470,12 +470,42 @@ def memory_section(sizes) -> dict:
 _FREE_OPS = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast"}
 
 
+def _body_ops(lines: list[str], body: str) -> tuple[dict, list]:
+    """The kernel opcodes of computation ``body`` and the ``(body, trip count)`` of the loops in it."""
+    import re
+
+    start = next((i for i, line in enumerate(lines) if line.startswith(f"%{body} ")), None)
+    opcodes: dict[str, int] = {}
+    nested = []
+    if start is None:
+        return opcodes, nested
+    for line in lines[start + 1:]:
+        if line.startswith("}"):
+            break
+        m = re.match(r"\s*(?:ROOT )?%\S+ = .*? ([a-z][a-z0-9\-]*)\(", line)
+        callee = re.search(r"to_apply=%([\w.\-]+)", line) if m and m.group(1) == "call" else None
+        if callee:  # an outlined computation runs its own kernels (and loops) in place
+            ops, loops = _body_ops(lines, callee.group(1))
+            for k, n in ops.items():
+                opcodes[k] = opcodes.get(k, 0) + n
+            nested += loops
+            continue
+        if m and m.group(1) not in _FREE_OPS:
+            opcodes[m.group(1)] = opcodes.get(m.group(1), 0) + 1
+        loop = re.search(r'body=%([\w.\-]+).*?"known_trip_count":\{"n":"(\d+)"\}', line)
+        if loop:
+            nested.append((loop.group(1), int(loop.group(2))))
+    return opcodes, nested
+
+
 def loop_kernels(hlo_text: str) -> dict:
     """The ``while`` loop of an optimised HLO module with the largest known trip count (the time loop of
     a rollout): its trip count and the instructions of its body that run as kernels (thunks) — every
-    instruction but parameters, tuple plumbing, constants and bitcasts; a nested loop, call or
-    conditional counts as one.  With ``unroll`` steps per iteration the kernels per step are
-    ``kernels / unroll``.  Zero kernels when no such loop is found."""
+    instruction but parameters, tuple plumbing, constants and bitcasts, an outlined call counted as its
+    callee's kernels, a nested loop or conditional as one.  ``inner``: the same for the one loop nested in that body (a blocked
+    time loop), else None; ``kernels_per_iteration``: what one iteration runs, the nested loop's
+    kernels included.  The kernels per step are ``kernels_per_iteration · trip_count / steps``.  Zero
+    kernels when no such loop is found."""
     import re
 
     loops = re.findall(r'body=%([\w.\-]+).*?"known_trip_count":\{"n":"(\d+)"\}', hlo_text)
@@ -483,17 +513,21 @@ def loop_kernels(hlo_text: str) -> dict:
         return {"trip_count": 0, "kernels": 0, "opcodes": {}}
     body, trips = max(loops, key=lambda b: int(b[1]))
     lines = hlo_text.split("\n")
-    start = next((i for i, line in enumerate(lines) if line.startswith(f"%{body} ")), None)
-    if start is None:
-        return {"trip_count": int(trips), "kernels": 0, "opcodes": {}}
-    opcodes: dict[str, int] = {}
-    for line in lines[start + 1:]:
-        if line.startswith("}"):
-            break
-        m = re.match(r"\s*(?:ROOT )?%\S+ = .*? ([a-z][a-z0-9\-]*)\(", line)
-        if m and m.group(1) not in _FREE_OPS:
-            opcodes[m.group(1)] = opcodes.get(m.group(1), 0) + 1
-    return {"trip_count": int(trips), "kernels": sum(opcodes.values()), "opcodes": opcodes}
+    opcodes, nested = _body_ops(lines, body)
+    out = {"trip_count": int(trips), "kernels": sum(opcodes.values()), "opcodes": opcodes}
+    if any(line.startswith(f"%{body} ") for line in lines):
+        inner = None
+        if len(nested) == 1:
+            ops, _ = _body_ops(lines, nested[0][0])
+            inner = {"trip_count": nested[0][1], "kernels": sum(ops.values()), "opcodes": ops}
+        out["inner"] = inner
+        out["kernels_per_iteration"] = out["kernels"] + (inner["kernels"] * inner["trip_count"] - 1 if inner else 0)
+    return out
+
+
+def kernels_per_step(loop: dict, steps: int) -> float:
+    """Kernels per RK4 step of a time loop read by :func:`loop_kernels` over ``steps`` steps."""
+    return loop.get("kernels_per_iteration", loop["kernels"]) * loop["trip_count"] / steps
 
 
 def _dispatch_calibration(repeats: int, steps: int = 20_000) -> dict:
@@ -531,17 +565,27 @@ def profile_section(repeats: int, batches=(1, 16, 143)) -> dict:
     * the vmapped rollout's cost per speed-step against the batch size (same steps, no length
       groups): once the launches are shared by the batch, what is left is the arithmetic as XLA's CPU
       emitter generates it for arrays whose minor dimension is 2–12."""
-    from .simulate import plan_run
+    from .simulate import _rollout, plan_run
 
     veh, br, c = paper_bogie(), paper_bridge(), ctl.paper_pid()
     unroll = 2  # simulate's default
     fn = jax.jit(lambda: simulate(veh, br, c, speed=SPEED, dt=DT, duration=STEPS * DT, unroll=unroll).body_acc)
-    loop = loop_kernels(fn.lower().compile().as_text())
+    full = plan_run(veh, br, c, speed=SPEED, dt=DT, duration=STEPS * DT, n_modes=N_MODES)
+    # the same rollout as one flat loop (what the sweeps and the tuner run), for the comparison
+    flat = jax.jit(lambda: _rollout(veh, br, c, SPEED, DT, full.m_period, tuple(full.initial_body),
+                                    n_steps=full.n_steps, n_modes=N_MODES, unroll=unroll, inner=1).body_acc)
+    compiled = {"blocked": fn.lower().compile(), "flat": flat.lower().compile()}
+    loops = {k: loop_kernels(f.as_text()) for k, f in compiled.items()}
     calib = _dispatch_calibration(repeats)
-    out: dict[str, Any] = {"unroll": unroll, "loop": loop, "kernels_per_step": loop["kernels"] / unroll,
+    times = interleaved({k: (lambda f=f: f()) for k, f in compiled.items()}, repeats)
+    out: dict[str, Any] = {"unroll": unroll, "loop": loops["blocked"], "flat_loop": loops["flat"],
+                           "kernels_per_step": kernels_per_step(loops["blocked"], STEPS),
+                           "flat_kernels_per_step": kernels_per_step(loops["flat"], STEPS),
+                           "us_per_step": {k: per_step(v, STEPS) for k, v in times.items()},
                            "calibration": calib}
-    # the runtime's cost of this loop's kernels at the calibrated rate, per step
-    out["dispatch_us_per_step"] = loop["kernels"] * calib["ns_per_kernel"] * 1e-3 / unroll
+    # the runtime's cost of the flat loop's kernels at the calibrated concurrent rate, per step
+    out["dispatch_us_per_step"] = out["flat_kernels_per_step"] * calib["ns_per_kernel"] * 1e-3
+    out["sequential_ns_per_kernel"] = calib["3"]["ns_per_iteration"] / max(1, calib["3"]["kernels"])
     steps = 10_000
     plan = plan_run(veh, br, c, speed=SPEED, dt=DT, duration=steps * DT, n_modes=N_MODES)
 
@@ -805,43 +849,50 @@ def profile_lines(res: dict) -> list[str]:
     if not pr:
         return []
     r = res["ratios"]
-    paired = res["baselines"].get("rollout_interleaved")  # the rollout measured beside the floor
-    fw = (paired or res["rollout"])["us_per_step"]["min"]
     floor = r["floor_us_per_step"]["value"]
     cal = pr["calibration"]
     ns = cal["ns_per_kernel"]
-    ops = ", ".join(f"{n} {k}" for k, n in sorted(pr["loop"]["opcodes"].items()))
+    flat_loop = pr.get("flat_loop", pr["loop"])
+    ops = ", ".join(f"{n} {k}" for k, n in sorted(flat_loop["opcodes"].items()))
+    flat_k = pr.get("flat_kernels_per_step", pr["kernels_per_step"])
+    times = pr.get("us_per_step", {})
+    t_flat, t_blocked = (times.get(k, {}).get("min") for k in ("flat", "blocked"))
     lines = ["", "## What bounds the figures (profile, this run)", "",
-             f"- **Single rollout: the runtime's cost per kernel.** The compiled time loop runs "
-             f"{pr['kernels_per_step']:.1f} kernels per RK4 step ({ops} per {pr['unroll']}-step iteration, from the "
-             "optimised HLO). XLA's CPU runtime executes a loop body of more than 8 kernels that touches large "
-             "buffers (the scan's inputs and outputs) through its concurrent executor. Measured here with a "
-             "scan of K chained tiny kernels writing one output per step: "
+             "- **Single rollout: the runtime's cost per kernel, and the loop shaped to avoid it.** XLA's CPU "
+             "runtime runs a loop body through its concurrent executor when the body has more than 8 kernels "
+             "and one of them touches a buffer over 512 bytes; otherwise through its sequential one. Measured "
+             "here with a scan of K chained tiny kernels writing one output per step: "
              f"{cal['3']['kernels']} kernels per iteration {cal['3']['ns_per_iteration']:.0f} ns (sequential), "
              f"{cal['5']['kernels']} kernels {cal['5']['ns_per_iteration']:.0f} ns, {cal['33']['kernels']} kernels "
-             f"{cal['33']['ns_per_iteration']:.0f} ns: {ns:.0f} ns per kernel in the concurrent executor (and a "
-             "jump as the body passes 8 kernels). At that rate the rollout's kernels cost "
-             f"{pr['dispatch_us_per_step']:.2f} µs per step against the {fw:.2f} µs measured, however little "
-             "arithmetic they do."]
+             f"{cal['33']['ns_per_iteration']:.0f} ns: {ns:.0f} ns per kernel in the concurrent executor against "
+             f"{pr.get('sequential_ns_per_kernel', float('nan')):.0f} ns sequentially. As one flat loop (what "
+             f"the sweeps and the tuner run) the paper rollout has {flat_k:.1f} kernels per step ({ops} per "
+             f"{pr['unroll']}-step iteration, from the optimised HLO) on the concurrent executor: "
+             f"{pr['dispatch_us_per_step']:.2f} µs per step at that rate"
+             + (f", {t_flat:.2f} µs measured." if t_flat else ".")]
+    inner = pr["loop"].get("inner")
+    if inner:
+        lines[-1] += (f" `simulate` runs it in blocks of {inner['trip_count']} steps: an outer loop of "
+                      f"{pr['loop']['kernels']} kernels and an inner one of {inner['kernels']} whose every buffer is "
+                      f"at most 512 bytes, so both bodies run sequentially: {pr['kernels_per_step']:.1f} kernels per "
+                      "step" + (f", {t_blocked:.2f} µs measured beside the flat loop ({t_flat / t_blocked:.2f}× "
+                                "faster)." if t_flat and t_blocked else "."))
     if floor:
-        lines[-1] += (f" The numba floor ({floor:.2f} µs) runs the whole step as one function: the runtime's "
-                      f"share alone is {pr['dispatch_us_per_step'] / floor:.2f}× it, so the rollout approaches the "
-                      "floor only with the step in fewer kernels than XLA's CPU fusion passes form (the mode shapes are already tabulated outside the loop; measured "
-                      "outside this run, unrolling the scan 1, 2, 4 or 8 times gave 23, 19.5, 17.8 and 16.9 "
-                      "kernels per step, by sharing the carry copies and the loop bookkeeping, and was not "
-                      "faster beyond 2).")
+        lines[-1] += (f" The numba floor ({floor:.2f} µs) runs the whole step as one function. Under `vmap` or "
+                      "carrying tangents the blocks' buffers outgrow 512 bytes and the executor is the concurrent "
+                      "one again; the flat loop is then the faster, which is why those paths keep it.")
     fmk = res["gradient"]["forward"].get("kernels_per_step")  # counted where the gradient was compiled
     if fmk:
         lines.append(f"- **Forward-mode gradient: kernels again.** Carrying the three tangents, the time loop runs "
-                     f"{fmk:.1f} kernels per step against the rollout's {pr['kernels_per_step']:.1f}: "
-                     f"{fmk / pr['kernels_per_step']:.2f}× the kernels before any arithmetic (measured "
-                     f"{r['grad_over_forward']['value']:.2f}× the forward time); reverse mode adds a backward scan "
-                     f"and the rematerialised forward ({r['reverse_grad_over_forward']['value']:.2f}×).")
+                     f"{fmk:.1f} kernels per step on the concurrent executor, against the flat rollout's "
+                     f"{flat_k:.1f} (measured {r['grad_over_forward']['value']:.2f}× the forward time); reverse "
+                     f"mode adds a backward scan and the rematerialised forward "
+                     f"({r['reverse_grad_over_forward']['value']:.2f}×).")
     b = pr["batch_us_per_speed_step"]
     sizes = list(b)
     lines.append("- **Sweep: arithmetic as emitted.** The vmapped rollout (10 000 steps, no length groups) costs "
                  + ", ".join(f"{b[k]:.2f}" for k in sizes) + " µs per speed-step at "
-                 + ", ".join(sizes) + f" speeds. The runtime's cost of the same ~{pr['kernels_per_step']:.0f} "
+                 + ", ".join(sizes) + f" speeds. The runtime's cost of the same ~{flat_k:.0f} "
                  f"kernels per step shared by {sizes[-1]} speeds is "
                  f"{pr['dispatch_us_per_step'] / float(sizes[-1]) * 1e3:.0f} ns per speed-step; the rest is the kernels' arithmetic on arrays whose minor dimension is a state of "
                  "2–12 entries (the batch is major), in fused loops over (speed, entry) elements that evaluate "
