@@ -333,7 +333,8 @@ def _scipy_rhs():
 
 def _gain_loss(steps: int = STEPS, **rollout):
     """RMS body acceleration [m/s²] of the paper case as a function of the PID gains (kp, ki, kd) (3,):
-    the tuner's objective and its coordinates.  ``rollout``: ``_rollout_core`` options (``remat``)."""
+    the tuner's objective and its coordinates.  ``rollout``: ``_rollout_core`` options (``remat``,
+    ``inner``); without them, through ``simulate``."""
     veh, br = paper_bogie(), paper_bridge()
 
     def loss(gains):
@@ -355,7 +356,9 @@ def gradient_section(repeats: int) -> dict:
     tuner uses for up to 16 coordinates: one rollout carrying three tangents) and by reverse mode."""
     from .derivatives import value_and_grad_forward
 
-    loss, gains = _gain_loss()
+    # one flat time loop, as the tuner runs it (simulate's blocked loop pays only unbatched; carrying
+    # tangents it is the slower, see profile_section)
+    loss, gains = _gain_loss(inner=1)
     out: dict[str, Any] = {"parameters": int(gains.size)}
     fns = {}
     for mode, f in (("value", loss), ("forward", value_and_grad_forward(loss)), ("reverse", jax.value_and_grad(loss))):
