@@ -83,16 +83,17 @@ def test_wheel_inertia_is_in_the_model():
 
 def test_blocked_time_loop_equals_the_flat_loop():
     """``simulate`` runs its time loop in blocks of steps sized for XLA's sequential executor; the
-    sweeps and the tuner run one flat loop.  Same arithmetic in the same order: equal to rounding."""
-    from vbi_jax import controllers
-    from vbi_jax.simulate import _rollout, inner_steps, plan_run
+    sweeps and the tuner run one flat loop.  Same arithmetic in the same order: equal to rounding, for
+    a step count that is not a whole number of blocks too (the last block runs past it)."""
+    from vbi_jax.simulate import inner_steps
 
     assert inner_steps(16, 22, 8) == 2 and inner_steps(16, 22, 4) == 4 and inner_steps(40, 22, 8) == 1
-    veh, br, c = vj.paper_bogie(), vj.paper_bridge(), controllers.paper_pid()
-    blocked = vj.simulate(veh, br, c, speed=SPEED, dt=1e-4, duration=0.8, n_modes=4)
-    plan = plan_run(veh, br, c, speed=SPEED, dt=1e-4, duration=0.8, n_modes=4)
-    flat = _rollout(veh, br, c, SPEED, 1e-4, plan.m_period, tuple(plan.initial_body), n_steps=plan.n_steps,
-                    n_modes=4, unroll=2, inner=1)
+    veh, br, c = vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid()
+    run = dict(speed=SPEED, dt=1e-4, duration=0.8001, n_modes=4)  # 8001 steps
+    blocked, flat = vj.simulate(veh, br, c, **run), vj.simulate(veh, br, c, block=1, **run)
+    assert blocked.t.shape == (8001,)
     for name in ("body_acc", "modal", "force", "contact_force"):
         a, b = np.asarray(getattr(blocked, name)), np.asarray(getattr(flat, name))
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.abs(b).max(), err_msg=name)
+    with pytest.raises(ValueError, match="block must be an integer in \\[1, 64\\]"):
+        vj.simulate(veh, br, c, block=0, **run)

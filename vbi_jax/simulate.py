@@ -324,7 +324,8 @@ def plan_run(vehicle: Vehicle, bridge: Bridge, controller, *, speed, dt, duratio
 
 def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: float = 1e-4,
              duration: float | None = None, n_modes: int = 4, initial_body=None, dtype: Any = None,
-             unroll: int = 2, track=None, approach: float = 0.0, check: bool = False) -> Trajectory:
+             unroll: int = 2, track=None, approach: float = 0.0, check: bool = False,
+             block: int | None = None) -> Trajectory:
     """Run one crossing at constant ``speed`` [m/s].
 
     Args:
@@ -345,8 +346,13 @@ def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: fl
       initial_body: optional ``(r0, ṙ0)``, each (body_dofs,): the body's initial displacement
         [m, rad] and velocity from static equilibrium (default at rest); the beam starts at rest.
       dtype: cast every parameter to this floating dtype (e.g. ``jnp.float32``).
-      unroll: ``lax.scan`` unroll factor (static; performance only: 2 measured fastest on CPU for
-        both the forward pass and reverse mode, see ``benchmarks/rollout.py``).
+      unroll: ``lax.scan`` unroll factor of a flat time loop (static; performance only: 2 measured
+        fastest on CPU for both the forward pass and reverse mode, see ``benchmarks/rollout.py``).
+      block: steps per block of the time loop (static; performance only).  ``None`` (default): chosen
+        by the model's size so that each block runs on XLA CPU's sequential executor (2 for the paper
+        case, 1.25× faster than a flat loop; ``unroll`` then does not apply); 1: one flat loop, the
+        faster under ``jax.vmap`` or forward-mode differentiation of ``simulate`` (the sweeps and the
+        tuner use it).  Same arithmetic either way.
       track: the rail's vertical irregularity, a :class:`vbi_jax.irregularity.Profile` or
         ``TabulatedProfile`` ``r(x)`` [m] in the axles' coordinate ``ξ`` (0 at the left support): the
         wheels follow beam + profile on the span and the profile on the approach and exit track.
@@ -366,6 +372,7 @@ def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: fl
     controller = ctl.Passive() if controller is None else controller
     n_modes = check_int("n_modes", n_modes, lower=1, upper=MAX_MODES)
     unroll = check_int("unroll", unroll, lower=1, upper=1024)
+    block = None if block is None else check_int("block", block, lower=1, upper=64)
     plan = plan_run(vehicle, bridge, controller, speed=speed, dt=dt, duration=duration, n_modes=n_modes,
                     initial_body=initial_body, approach=approach)
     initial_body = plan.initial_body
@@ -377,7 +384,7 @@ def simulate(vehicle: Vehicle, bridge: Bridge, controller=None, *, speed, dt: fl
             (vehicle, bridge, controller, speed, dt, initial_body, track))
     traj = _rollout(vehicle, bridge, controller, speed, dt, plan.m_period, tuple(initial_body),
                     n_steps=plan.n_steps, n_modes=n_modes, unroll=unroll, track=track, approach=approach,
-                    inner=None)
+                    inner=block)
     if check:
         raise_if_failed(traj.status, traj.failed_step, dt)
     return traj
@@ -605,10 +612,12 @@ def _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body
     row_size = 2 * stage_size
     chunk = geometry_chunk or max(1, min(n_steps, GEOMETRY_CHUNK_ELEMENTS // row_size))
     chunk = min(chunk, n_steps)
-    n_chunks = -(-n_steps // chunk)
     record_size = ns + 2 * nu
     inner = inner_steps(record_size, stage_size, jnp.dtype(dtype).itemsize) if inner is None else inner
-    inner = inner if inner > 1 and chunk % inner == 0 else 1
+    # a chunk is whole blocks: rounded up (the few steps past n_steps are computed and dropped, as the
+    # last of several chunks already is)
+    chunk = -(-chunk // inner) * inner
+    n_chunks = -(-n_steps // chunk)
 
     def body(carry, row):
         x, force0, demand, cstate, start, k = carry
