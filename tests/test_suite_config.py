@@ -21,6 +21,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 THROWAWAY = '''
 import ctypes
 import pathlib
+import time
 
 MARKER = pathlib.Path(__file__).with_name("crashed_once")
 
@@ -28,10 +29,12 @@ MARKER = pathlib.Path(__file__).with_name("crashed_once")
 def test_crashes_once():
     if not MARKER.exists():
         MARKER.write_text("the first run crashed")
+        time.sleep(1)  # let the rerun plugin's bookkeeping of the running test reach the controller
         ctypes.string_at(0)  # reads address 0: SIGSEGV
 
 
 def test_crashes_always():
+    time.sleep(1)
     ctypes.string_at(0)
 
 
@@ -54,10 +57,12 @@ def test_only_a_crashed_test_is_run_again(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "2", "-p", "no:cacheprovider",
                            "-c", str(tmp_path / "pytest.ini"), "--rootdir", str(tmp_path), str(tmp_path)],
                           capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    # (the report is shown with xdist's crash phrase altered, so a failure here is not itself rerun)
     out = proc.stdout
-    assert proc.returncode == 1, out + proc.stderr
+    report = (out + proc.stderr).replace("crashed while running", "crashed, while running")
+    assert proc.returncode == 1, report
     reruns = set(re.findall(r"^RERUN \S*::(\w+)", out, re.M))
     failed = set(re.findall(r"^FAILED \S*::(\w+)", out, re.M))
-    assert reruns == {"test_crashes_once", "test_crashes_always"}, out
-    assert failed == {"test_crashes_always", "test_fails", "test_errors"}, out
-    assert re.search(r"3 failed, 1 passed, 2 rerun", out), out
+    assert reruns == {"test_crashes_once", "test_crashes_always"}, report
+    assert failed == {"test_crashes_always", "test_fails", "test_errors"}, report
+    assert re.search(r"3 failed, 1 passed, 2 rerun", out), report
