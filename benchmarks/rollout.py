@@ -105,9 +105,15 @@ def main():
     veh, br = vj.paper_bogie(), vj.paper_bridge()
     duration = STEPS * DT
 
+    run = vj.Run(dt=DT, duration=duration, n_modes=N_MODES)
+
+    def rollout(vehicle, bridge, controller, unroll):
+        """The flat time loop with that unroll (what the sweeps and the tuner run)."""
+        crossing = vj.plan(vehicle, bridge, controller, speed=SPEED, run=run)
+        return vj.rollout(crossing, vj.History(), vj.Executor(block=1, unroll=unroll))
+
     def forward(unroll):
-        return vj.simulate(veh, br, vj.paper_pid(), speed=SPEED, dt=DT, duration=duration, n_modes=N_MODES,
-                           unroll=unroll)
+        return rollout(veh, br, vj.paper_pid(), unroll)
 
     results = {}
     for unroll in (1, 2, 4):
@@ -117,8 +123,7 @@ def main():
         fw = timed(lambda: jax.block_until_ready(forward(unroll)), args.repeats)
 
         def loss_all(vehicle, bridge, controller):
-            tr = vj.simulate(vehicle, bridge, controller, speed=SPEED, dt=DT, duration=duration, n_modes=N_MODES,
-                             unroll=unroll)
+            tr = rollout(vehicle, bridge, controller, unroll)
             return vj.rms(tr.body_acc, tr.t)
 
         grads = {}

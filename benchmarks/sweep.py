@@ -24,7 +24,6 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import vbi_jax as vj  # noqa: E402
-from vbi_jax.simulate import _rollout_core  # noqa: E402
 
 KMH = 1 / 3.6
 DT = 1e-4
@@ -56,7 +55,7 @@ def main():
 
     if args.child:  # the two-device measurement, run in a subprocess
         big = np.linspace(100, 500, 256) * KMH
-        run = lambda d: vj.sweep(veh, br, vj.paper_pid(), big, duration=1.0, progress=False, devices=d)  # noqa
+        run = lambda d: vj.sweep(veh, br, vj.paper_pid(), big, run=vj.Run(duration=1.0), progress=False, devices=d)  # noqa
         run(jax.devices()[:1]), run(jax.devices())
         t1 = best_of(lambda: run(jax.devices()[:1]).max_body_acc, args.repeats)
         t2 = best_of(lambda: run(jax.devices()).max_body_acc, args.repeats)
@@ -65,7 +64,7 @@ def main():
         return
 
     print(f"jax {jax.__version__}, {jax.device_count()} × {jax.devices()[0].platform}, float64, dt = {DT}")
-    single = lambda: vj.simulate(veh, br, vj.paper_pid(), speed=300 * KMH, dt=DT, duration=1.5).body_acc  # noqa
+    single = lambda: vj.simulate(veh, br, vj.paper_pid(), speed=300 * KMH, run=vj.Run(dt=DT, duration=1.5)).body_acc  # noqa
     jax.block_until_ready(single())
     t_single = best_of(single, args.repeats * 2) / 15000
     print(f"single rollout (PID, 15 000 steps): {t_single * 1e6:.3f} µs/step")
@@ -73,7 +72,7 @@ def main():
     for groups in (1, 4):
         total, steps = 0.0, 0
         for name, c in (("passive", vj.Passive()), ("pid", vj.paper_pid()), ("smc", vj.paper_smc())):
-            run = lambda: vj.sweep(veh, br, c, speeds, dt=DT, groups=groups, progress=False)  # noqa: E731
+            run = lambda: vj.sweep(veh, br, c, speeds, run=vj.Run(dt=DT), groups=groups, progress=False)  # noqa: E731
             t0 = time.perf_counter()
             res = run()
             compile_and_run = time.perf_counter() - t0
@@ -95,13 +94,14 @@ def main():
     @jax.jit
     def fixed_steps(speeds, dts):
         def one(v, dt):
-            return _rollout_core(veh, br, vj.Passive(), v, dt, 1, (jnp.zeros(2), jnp.zeros(2)), n_steps=N, n_modes=4,
-                                 unroll=2, window=(0.0, jnp.inf, N), geometry_chunk=1024).max_body_disp
+            crossing = vj.Crossing(veh, br, vj.Passive(), v, dt, (jnp.zeros(2), jnp.zeros(2)), n_steps=N, n_modes=4)
+            return vj.rollout(crossing, vj.Metrics(names=("max_body_disp",)), vj.Executor(block=1, chunk=1024))[
+                "max_body_disp"]
         return jax.vmap(one)(speeds, dts)
 
     jax.block_until_ready(fixed_steps(speeds, dts))
     t_fixed = best_of(lambda: fixed_steps(speeds, dts), max(1, args.repeats - 1))
-    masked = lambda: vj.sweep(veh, br, vj.Passive(), speeds, dt=DT, progress=False).max_body_disp  # noqa: E731
+    masked = lambda: vj.sweep(veh, br, vj.Passive(), speeds, run=vj.Run(dt=DT), progress=False).max_body_disp  # noqa: E731
     jax.block_until_ready(masked())
     t_mask = best_of(masked, max(1, args.repeats - 1))
     fx = np.asarray(fixed_steps(speeds, dts))

@@ -27,7 +27,7 @@ COLD = """
 import time; t0 = time.perf_counter()
 import jax; jax.config.update("jax_enable_x64", True)
 import vbi_jax as vj, tuning
-r = tuning.tune(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speeds=300 / 3.6, force_limit=306.0)
+r = tuning.tune(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(vj.Actuator(force_limit=306.0)), speeds=300 / 3.6)
 total = time.perf_counter() - t0
 print(f"{total:.2f} {r.wall_time:.2f} {r.compile_time:.2f} {r.evaluations} {r.metrics['after']['cost']:.8g} "
       f"{r.metrics['before']['cost']:.8g}")
@@ -54,14 +54,14 @@ def nelder_mead(per_actuator: bool) -> None:
     from tuning import problem
     from tuning.tuner import prepare
 
-    kw = dict(speeds=300 / 3.6, force_limit=306.0, per_actuator=per_actuator)
-    veh, br = vj.paper_bogie(), vj.paper_bridge()
-    tuning.tune(veh, br, vj.paper_pid(), max_steps=1, **kw)  # compile
+    kw = dict(speeds=300 / 3.6, gains=tuning.Gains(per_actuator=per_actuator))
+    veh, br, pid = vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(vj.Actuator(force_limit=306.0))
+    tuning.tune(veh, br, pid, optimizer=tuning.Optimizer(max_steps=1), **kw)  # compile
     t = time.perf_counter()
-    lb = tuning.tune(veh, br, vj.paper_pid(), **kw)
+    lb = tuning.tune(veh, br, pid, **kw)
     t_lb = time.perf_counter() - t
     target = lb.metrics["after"]["cost"]
-    prep = prepare(veh, br, vj.paper_pid(), **kw)
+    prep = prepare(veh, br, pid, **kw)
     from vbi_jax.derivatives import value_and_grad_forward
 
     def cost(th):
@@ -109,14 +109,12 @@ def nelder_mead(per_actuator: bool) -> None:
 def robust() -> None:
     import tuning
     import vbi_jax as vj
-    from vbi_jax.reproduce import PAPER_SWEEP_KMH
 
-    lo, hi, step = PAPER_SWEEP_KMH
-    kmh, groups = np.arange(lo, hi + 1e-9, step), 3
+    kmh = np.arange(28.8, 540.0 + 1e-9, 3.6)  # the paper's sweep
     t = time.perf_counter()
-    r = tuning.tune(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speeds=kmh / 3.6, force_limit=306.0,
-                    groups=groups, max_steps=30, window="crossing", progress=True)
-    print(f"robust over {len(kmh)} speeds (crossing window), {groups} groups: {time.perf_counter() - t:.1f} s "
+    r = tuning.tune(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(vj.Actuator(force_limit=306.0)), speeds=kmh / 3.6,
+                    run=vj.Run(window="crossing"), optimizer=tuning.Optimizer(max_steps=30), progress=True)
+    print(f"robust over {len(kmh)} speeds (crossing window), {r.settings.groups} groups: {time.perf_counter() - t:.1f} s "
           f"(first step {r.compile_time:.1f} s), {r.evaluations} evaluations = {r.rollouts} rollouts, "
           f"{r.status}; mean RMS acc {r.metrics['before']['cost']:.5f} -> {r.metrics['after']['cost']:.5f} m/s²; "
           f"{r.gains()}")
@@ -129,7 +127,8 @@ def pareto() -> None:
     limits = [50.0, 100.0, 200.0, 400.0, 800.0, 1600.0]
     for vectorize in (False, True):
         t = time.perf_counter()
-        p = tuning.pareto(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speeds=300 / 3.6,
+        p = tuning.pareto(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(vj.Actuator(force_limit=limits[0])),
+                          speeds=300 / 3.6,
                           force_limits=limits, vectorize=vectorize)
         print(f"pareto, {len(limits)} limits, vectorize={vectorize}: {time.perf_counter() - t:.1f} s, "
               f"evaluations {p.evaluations.tolist()}, RMS acc {np.round(p.rms_body_acc, 5).tolist()}")

@@ -11,10 +11,10 @@ import pytest
 
 import tuning
 import vbi_jax as vj
-from tuning import optimize
-from vbi_jax import config
+from tuning import loop
+from vbi_app import config
+from vbi_app.cli import main
 from vbi_jax import irregularity as ir
-from vbi_jax.cli import main
 
 simulate_module = importlib.import_module("vbi_jax.simulate")
 sweep_module = importlib.import_module("vbi_jax.sweep")
@@ -22,13 +22,22 @@ BOGIE, BRIDGE = vj.paper_bogie(), vj.paper_bridge()
 B = dict(L=60.0, E=2.07e11, I=0.174, mu=2.0e4, c=1750.0)
 
 
+RUN_FIELDS = ("dt", "duration", "n_modes", "approach", "window")
+
+
 def sim(**kw):
+    """``vj.simulate`` of the paper case at 80 m/s with the given changes (``dt`` … ``window``: the Run's)."""
     args = dict(speed=80.0, dt=1e-4)
     args.update(kw)
     vehicle = args.pop("vehicle", BOGIE)
     bridge = args.pop("bridge", BRIDGE)
     controller = args.pop("controller", None)
-    return vj.simulate(vehicle, bridge, controller, **args)
+    run = vj.Run(**{k: args.pop(k) for k in RUN_FIELDS if k in args})
+    return vj.simulate(vehicle, bridge, controller, run=run, **args)
+
+
+def pid(force_limit=500.0, **actuator):
+    return vj.paper_pid(vj.Actuator(force_limit=force_limit, **actuator))
 
 
 def toml(text):
@@ -63,22 +72,31 @@ API = [
     ("duration shorter than a step", lambda: sim(duration=1e-6), ("duration", "1e-06", "dt = 0.0001")),
     ("unknown controller", lambda: sim(controller=LQR()), ("controller", "LQR", "Passive, PID, SMC, Skyhook")),
     ("unknown SMC boundary", lambda: vj.paper_smc(boundary="smooth"), ("SMC.boundary", "'smooth'", "'tanh'")),
-    ("force limit 0", lambda: vj.paper_pid(force_limit=0.0), ("PID.force_limit", "0.0", "(0, inf)")),
-    ("non-integer control period", lambda: sim(controller=vj.paper_pid(period=1.5e-4)),
+    ("force limit 0", lambda: vj.Actuator(force_limit=0.0), ("Actuator.force_limit", "0.0", "(0, inf]")),
+    ("non-integer control period", lambda: sim(controller=vj.paper_pid(actuator=vj.Actuator(period=1.5e-4))),
      ("period", "0.00015", "whole multiple of dt")),
-    ("negative approach", lambda: sim(approach=-10.0), ("approach", "-10.0", ">= 0")),
+    ("negative approach", lambda: sim(approach=-10.0), ("Run.approach", "-10.0", "[0, inf)")),
     ("track of the wrong type", lambda: sim(track="german"), ("track", "str", "Profile")),
     ("profile with NaN amplitude", lambda: sim(track=ir.Profile(np.array([np.nan]), np.ones(1), np.ones(1))),
      ("track.amplitude", "finite", "finite")),
     ("unknown spectrum", lambda: ir.sample("chinese"), ("spectrum", "'chinese'", "'german'")),
     ("unknown comfort weighting", lambda: vj.comfort.gain("Wq", 1.0), ("weighting", "'Wq'", "'Wk'")),
     ("empty sweep speeds", lambda: vj.sweep(BOGIE, BRIDGE, None, []), ("speeds", "(0,)", "1-D")),
-    ("unknown tuning objective", lambda: tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=80.0, force_limit=500.0,
-                                                     objective="comfort"), ("comfort", "objective", "rms_body_acc")),
-    ("negative tuning force limit", lambda: tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=80.0, force_limit=-5.0),
-     ("force_limit", "-5.0", "(0, inf)")),
-    ("unknown tuning window", lambda: tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=80.0, force_limit=500.0,
-                                                  window="after"), ("window", "'after'", "crossing")),
+    ("unknown tuning objective", lambda: tuning.tune(BOGIE, BRIDGE, pid(), speeds=80.0, objective="comfort"),
+     ("comfort", "objective", "rms_body_acc")),
+    ("negative tuning force limit", lambda: tuning.tune(BOGIE, BRIDGE, pid(-5.0), speeds=80.0),
+     ("force_limit", "-5.0", "(0, inf]")),
+    ("tuning without a force limit", lambda: tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=80.0),
+     ("actuator.force_limit is required", "Actuator(force_limit=", "math.inf")),
+    ("unknown tuning window", lambda: tuning.tune(BOGIE, BRIDGE, pid(), speeds=80.0, run=vj.Run(window="after")),
+     ("window", "'after'", "crossing")),
+    ("unknown optimiser", lambda: tuning.tune(BOGIE, BRIDGE, pid(), speeds=80.0, optimizer=tuning.Optimizer("sgd")),
+     ("Optimizer.method", "'sgd'", "lbfgs")),
+    ("zero optimiser iterations", lambda: tuning.tune(BOGIE, BRIDGE, pid(), speeds=80.0,
+                                                      optimizer=tuning.Optimizer(max_steps=0)),
+     ("Optimizer.max_steps", "0", "[1, 100000]")),
+    ("negative penalty", lambda: tuning.parse("rms_body_acc", penalty=-1.0), ("Objective.penalty", "-1.0", ">= 0")),
+    ("unknown metric name", lambda: vj.Metrics(names=("max_speed",)), ("metric names", "max_speed", "max_body_acc")),
 ]
 
 CONFIGS = [
@@ -98,7 +116,7 @@ CLI = [
     ("CLI: negative speed", ["simulate", "--speed-kmh", "-5"], ("--speed-kmh", "-5", "(0, inf)")),
     ("CLI: unknown track", ["simulate", "--track", "cobbles"], ("--track", "'cobbles'", "german-low")),
     ("CLI: negative approach", ["simulate", "--track", "german-low", "--approach", "-3"],
-     ("--approach", "-3", ">= 0")),
+     ("--approach", "-3", "[0, inf)")),
     ("CLI: negative seed", ["simulate", "--track", "german-low", "--seed", "-1"], ("--seed", "-1", "[0,")),
     ("CLI: missing config file", ["simulate", "--config", "/no/such/scenario.toml"],
      ("/no/such/scenario.toml", "does not exist", "config file")),
@@ -111,9 +129,9 @@ CLI = [
 def no_compilation(monkeypatch):
     def reached(*a, **k):
         raise AssertionError("reached a compiled entry point before the input was refused")
-    monkeypatch.setattr(simulate_module, "_rollout", reached)
-    monkeypatch.setattr(sweep_module, "_run_chunk", reached)
-    monkeypatch.setattr(optimize, "run", reached)
+    monkeypatch.setattr(simulate_module, "rollout", reached)
+    monkeypatch.setattr(sweep_module, "_run_group", reached)
+    monkeypatch.setattr(loop, "run", reached)
 
 
 def _check_message(msg, needles):

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from vbi_jax.cli import main
+from vbi_app.cli import main
 
 
 @pytest.mark.bench
@@ -13,11 +13,12 @@ def test_bench_quick_writes_json_and_markdown(tmp_path, capsys):
     assert main(["bench", "--repeats", "1", "--out", str(tmp_path)]) == 0
     res = json.loads((tmp_path / "bench.json").read_text())
     for key in ("rollout_over_floor", "grad_over_forward", "sweep_over_floor", "scipy_over_rollout",
-                "modes_exponent", "grad_memory_1e6_gb"):
+                "modes_exponent", "grad_memory_1e6_gb", "tuner_memory_growth"):
         assert key in res["ratios"]
     assert res["ratios"]["grad_over_forward"]["value"] > 1.0
     assert res["baselines"]["numpy_rk4"]["max_rel_diff_vs_rollout"] < 1e-12
     assert "provenance" in res
+    assert set(res["memory"]["tuner"]) == {"10000", "100000"}  # the tuner's own cost, by forward mode
     md = (tmp_path / "bench.md").read_text()
     assert "## Goals" in md and "value_and_grad" in md
     assert "value_and_grad (forward mode" in capsys.readouterr().out
@@ -29,7 +30,7 @@ def test_loop_kernel_count_reads_the_time_loop_of_compiled_hlo():
     import jax
     import jax.numpy as jnp
 
-    from vbi_jax.bench import loop_kernels
+    from vbi_app.bench.hlo import loop_kernels
 
     def run(k):
         def body(x, _):
@@ -45,7 +46,7 @@ def test_loop_kernel_count_reads_the_time_loop_of_compiled_hlo():
 
     # A blocked loop: 300 outer iterations of an inner scan of 3 steps; kernels per step count the inner
     # body's kernels 3 times per outer iteration, the nested loop itself not.
-    from vbi_jax.bench import kernels_per_step
+    from vbi_app.bench.hlo import kernels_per_step
 
     def inner(x, _):
         for _ in range(9):

@@ -92,5 +92,5 @@ def test_direct_inverse_and_woodbury_give_the_same_beam_acceleration(n_axles, mo
         monkeypatch.setattr(coupled, "direct_inverse", lambda m, n, d=direct: d)
         g = coupled.geometry(system, t)
         assert (g.minv is None) != direct and (g.woodbury is None) == direct
-        out[direct] = np.asarray(coupled.evaluate(system, x, g, np.zeros(n_axles)).xdot)
+        out[direct] = np.asarray(coupled.dynamics(system, x, g, np.zeros(n_axles)).xdot)
     np.testing.assert_allclose(out[True], out[False], rtol=1e-12, atol=1e-14 * np.abs(out[False]).max())

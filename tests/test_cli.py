@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from vbi_jax.cli import main
+from vbi_app.cli import main
 
 
 def test_simulate_writes_csv_json_png(tmp_path, capsys):
@@ -28,7 +28,7 @@ def test_simulate_writes_csv_json_png(tmp_path, capsys):
 @pytest.mark.parametrize("args, needle", [
     (["simulate", "--speed-kmh", "-5"], "--speed-kmh"),
     (["simulate", "--dt", "0"], "dt"),
-    (["simulate", "--modes", "0"], "n_modes"),
+    (["simulate", "--modes", "0"], "--modes must be an integer in [1, 4096]"),
     (["simulate", "--controller", "pid", "--kp", "-1"], "PID.kp"),
     (["simulate", "--controller", "smc", "--boundary", "smooth"], "SMC.boundary"),
     (["simulate", "--controller", "pid", "--period", "2.5e-4"], "period"),
@@ -53,7 +53,7 @@ def test_unwritable_output_directory(tmp_path, capsys):
 
 
 def test_module_entry_point_and_argparse_errors():
-    r = subprocess.run([sys.executable, "-m", "vbi_jax", "simulate", "--vehicle", "tram"], capture_output=True,
+    r = subprocess.run([sys.executable, "-m", "vbi_app", "simulate", "--vehicle", "tram"], capture_output=True,
                        text=True)
     assert r.returncode == 2
     assert "invalid choice" in r.stderr and "Traceback" not in r.stderr
@@ -67,7 +67,7 @@ def test_sweep_command(tmp_path, capsys):
     data = np.genfromtxt(out / "sweep.csv", delimiter=",", names=True)
     np.testing.assert_allclose(data["speed_kmh"], [200.0, 250.0, 300.0])
     import vbi_jax as vj
-    one = vj.summary(vj.simulate(vj.paper_bogie(), vj.paper_bridge(), speed=250 / 3.6, dt=2e-4))
+    one = vj.summary(vj.simulate(vj.paper_bogie(), vj.paper_bridge(), speed=250 / 3.6, run=vj.Run(dt=2e-4)))
     assert data["max_body_disp_m"][1] == pytest.approx(one["max_body_disp"], rel=1e-12)
     assert (out / "sweep.png").exists() and json.loads((out / "sweep.json").read_text())["peaks"]
     assert main(["sweep", "--from-kmh", "300", "--to-kmh", "200", "--out", str(out)]) == 2
@@ -123,8 +123,7 @@ def test_simulate_on_rough_track(tmp_path, capsys):
     import vbi_jax as vj
     from vbi_jax import irregularity as ir
 
-    tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), speed=250 / 3.6, dt=4e-4, approach=40.0,
-                     track=ir.sample("german", level="high", seed=3))
+    tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), speed=250 / 3.6, run=vj.Run(dt=4e-4, approach=40.0), track=ir.sample("german", level="high", seed=3))
     assert peaks["peaks"]["sperling_wz"] == pytest.approx(vj.summary(tr)["sperling_wz"], rel=1e-12)
 
 
@@ -146,14 +145,14 @@ def test_compilation_cache_location_and_a_second_run_reusing_it(tmp_path):
     import subprocess
     import sys
 
-    from vbi_jax.cli import compilation_cache_dir
+    from vbi_app.cli import compilation_cache_dir
 
     assert compilation_cache_dir({"VBI_JAX_CACHE": "off"}) is None
     assert compilation_cache_dir({"VBI_JAX_CACHE": "/some/dir"}) == "/some/dir"
     assert compilation_cache_dir({"XDG_CACHE_HOME": "/x"}) == os.path.join("/x", "vbi-jax", "xla")
     cache = tmp_path / "cache"
     env = dict(os.environ, VBI_JAX_CACHE=str(cache))
-    cmd = [sys.executable, "-m", "vbi_jax", "simulate", "--speed-kmh", "250", "--dt", "4e-4", "--controller", "pid",
+    cmd = [sys.executable, "-m", "vbi_app", "simulate", "--speed-kmh", "250", "--dt", "4e-4", "--controller", "pid",
            "--out", str(tmp_path / "run")]
     subprocess.run(cmd, env=env, check=True, capture_output=True, timeout=600)
     entries = sorted(p.name for p in cache.iterdir())

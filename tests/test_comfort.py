@@ -75,8 +75,8 @@ def test_weighted_rms_gradient_matches_central_differences():
     bogie, bridge = vj.paper_bogie(), vj.paper_bridge()
 
     def f(kp):
-        traj = vj.simulate(bogie, bridge, vj.PID(kp, 42264.0, 20765.0), speed=300 / 3.6, dt=2e-4, duration=0.4)
-        return comfort.weighted_rms(traj, "Wk")
+        traj = vj.simulate(bogie, bridge, vj.PID(kp, 42264.0, 20765.0), speed=300 / 3.6, run=vj.Run(dt=2e-4, duration=0.4))
+        return vj.metrics.weighted_rms(traj, "Wk")
 
     kp = 11989.0
     g = float(jax.grad(f)(kp))
@@ -121,12 +121,12 @@ def test_sperling_index_of_a_harmonic_matches_the_classic_formula(f):
     dt, A = 1e-4, 0.5  # 0.5 m/s² = 50 cm/s²
     t = np.arange(0.0, max(20.0, 40.0 / f), dt)
 
-    class Record:  # the fields comfort.sperling reads
+    class Record:  # the fields vbi_jax.metrics.sperling reads
         pass
 
     rec = Record()
     rec.t, rec.body_acc = jnp.asarray(t), jnp.asarray(A * np.sin(2 * np.pi * f * t))
-    wz = float(comfort.sperling(rec, window=(t[len(t) // 2], t[-1])))
+    wz = float(vj.metrics.sperling(rec, window=(t[len(t) // 2], t[-1])))
     F = 0.325 * f**2 if f < 5.9 else 400.0 / f**2
     classic = 0.896 * ((100 * A) ** 3 * F / f) ** 0.1
     assert wz == pytest.approx(classic, rel=0.06)
@@ -160,7 +160,7 @@ def test_en12299_vertical_term_of_a_stationary_signal():
 
     rec = Record()
     rec.t, rec.body_acc = jnp.asarray(t), jnp.asarray(0.3 * np.sin(2 * np.pi * 1.3 * t))
-    n = float(comfort.en12299_vertical(rec, window=(5.0, 30.0)))
+    n = float(vj.metrics.en12299_vertical(rec, window=(5.0, 30.0)))
     assert n == pytest.approx(6 * 0.3 / np.sqrt(2) * comfort.gain("Wb", 1.3), rel=1e-3)
-    short = float(comfort.en12299_vertical(rec, window=(5.0, 7.0)))
-    assert short == pytest.approx(6 * float(comfort.weighted_rms(rec, "Wb", (5.0, 7.0))), rel=1e-12)
+    short = float(vj.metrics.en12299_vertical(rec, window=(5.0, 7.0)))
+    assert short == pytest.approx(6 * float(vj.metrics.weighted_rms(rec, "Wb", (5.0, 7.0))), rel=1e-12)

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import vbi_jax as vj
-from vbi_jax import config
+from vbi_app import config
 from vbi_jax import irregularity as ir
-from vbi_jax.cli import main
+from vbi_app.cli import main
 
 CONFIGS = sorted((pathlib.Path(__file__).resolve().parents[1] / "configs").glob("*.toml"))
 
@@ -23,7 +23,7 @@ def test_there_are_example_configs_for_the_paper_cases():
 def test_every_example_config_loads(path):
     sc = config.load(path)
     assert isinstance(sc.vehicle, vj.Vehicle) and isinstance(sc.bridge, vj.Bridge)
-    assert sc.run["speed"] > 0 and sc.run["dt"] > 0
+    assert sc.speed > 0 and isinstance(sc.run, vj.Run) and sc.run.dt > 0
 
 
 def test_explicit_parameters_equal_the_presets():
@@ -32,9 +32,9 @@ def test_explicit_parameters_equal_the_presets():
         np.testing.assert_allclose(getattr(sc.vehicle, name), getattr(vj.paper_bogie(), name), rtol=0)
     for name in ("L", "E", "I", "mu", "c"):
         assert getattr(sc.bridge, name) == getattr(vj.paper_bridge(), name)
-    assert sc.controller.force_limit == 1000.0 and sc.controller.tau == 0.005
-    assert sc.run["approach"] == 200.0
-    np.testing.assert_array_equal(sc.run["track"].phase, ir.sample("german", level="low", seed=0).phase)
+    assert sc.controller.actuator == vj.Actuator(force_limit=1000.0, tau=0.005)
+    assert sc.run.approach == 200.0
+    np.testing.assert_array_equal(sc.track.phase, ir.sample("german", level="low", seed=0).phase)
 
 
 def test_a_run_from_a_file_equals_the_run_from_python(tmp_path):
@@ -44,8 +44,7 @@ def test_a_run_from_a_file_equals_the_run_from_python(tmp_path):
     out = tmp_path / "run"
     assert main(["simulate", "--config", str(path), "--out", str(out)]) == 0
     peaks = json.loads((out / "peaks.json").read_text())
-    tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(force_limit=800.0), speed=250 / 3.6,
-                     dt=4e-4, approach=20.0, track=ir.sine(1e-3, 25.0))
+    tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(actuator=vj.Actuator(force_limit=800.0)), speed=250 / 3.6, run=vj.Run(dt=4e-4, approach=20.0), track=ir.sine(1e-3, 25.0))
     assert peaks["peaks"]["max_body_acc"] == pytest.approx(vj.summary(tr)["max_body_acc"], rel=1e-12)
     params = peaks["provenance"]["parameters"]
     assert params["config"] == str(path) and params["controller"] == "pid" and params["track"] == "sine:0.001:25"
@@ -56,7 +55,7 @@ def test_relative_csv_paths_are_taken_from_the_config_file(tmp_path):
     (tmp_path / "rail.csv").write_text("x_m,r_m\n" + "".join(f"{a},{1e-3 * np.sin(a / 5)}\n" for a in x))
     (tmp_path / "s.toml").write_text('[run]\ntrack = "csv:rail.csv"\n')
     sc = config.load(tmp_path / "s.toml")
-    assert isinstance(sc.run["track"], ir.Profile) and sc.names["track"] == "csv:" + str(tmp_path / "rail.csv")
+    assert isinstance(sc.track, ir.Profile) and sc.names["track"] == "csv:" + str(tmp_path / "rail.csv")
 
 
 @pytest.mark.parametrize("text, needle", [

@@ -16,7 +16,7 @@ simulate_module = importlib.import_module("vbi_jax.simulate")
 
 @pytest.fixture(scope="module")
 def pid_run():
-    return vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speed=SPEED, dt=1e-4, n_modes=4)
+    return vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speed=SPEED, run=vj.Run(dt=1e-4, n_modes=4))
 
 
 def test_pid_matches_paper(pid_run):
@@ -41,21 +41,21 @@ def test_pid_law_is_the_papers(pid_run):
 
 def test_per_actuator_gains():
     c = vj.PID(np.array([11989.0, 0.0]), 0.0, 0.0)
-    tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), c, speed=SPEED, duration=0.6)
+    tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), c, speed=SPEED, run=vj.Run(duration=0.6))
     assert np.all(np.asarray(tr.force)[:, 1] == 0.0)
     assert np.max(np.abs(np.asarray(tr.force)[:, 0])) > 1.0
 
 
 def test_saturation_bounds_the_force():
-    c = vj.paper_pid(force_limit=100.0)
-    tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), c, speed=SPEED, duration=1.2)
+    c = vj.paper_pid(actuator=vj.Actuator(force_limit=100.0))
+    tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), c, speed=SPEED, run=vj.Run(duration=1.2))
     f = np.abs(np.asarray(tr.force))
     assert f.max() <= 100.0 + 1e-9
     assert f.max() == pytest.approx(100.0)  # it does saturate
 
 
 def test_anti_windup_freezes_the_integral_while_saturated():
-    c = vj.PID(1e4, 1e5, 0.0, force_limit=50.0)
+    c = vj.PID(1e4, 1e5, 0.0, actuator=vj.Actuator(force_limit=50.0))
     ctx = vj.ControlContext(vehicle=vj.paper_bogie(), dt=1e-3)
     kin = vj.Kinematics(t=0.0, body_disp=jnp.zeros(2), body_vel=jnp.zeros(2), point_disp=jnp.array([-0.01, 0.0]),
                         point_vel=jnp.zeros(2), wheel_disp=jnp.zeros(2), wheel_vel=jnp.zeros(2))
@@ -71,8 +71,8 @@ def test_anti_windup_freezes_the_integral_while_saturated():
 class StepDemand:
     """A test controller: demand `level` N on every actuator from `t_on` s."""
 
-    def __init__(self, level, t_on, tau=0.0, period=None, force_limit=None):
-        self.level, self.t_on, self.tau, self.period, self.force_limit = level, t_on, tau, period, force_limit
+    def __init__(self, level, t_on, tau=0.0):
+        self.level, self.t_on, self.actuator = level, t_on, vj.Actuator(tau=tau)
 
     def init(self, ctx):
         return ()
@@ -81,14 +81,13 @@ class StepDemand:
         return jnp.where(kin.t >= self.t_on, self.level, 0.0) * jnp.ones_like(kin.point_disp), state
 
 
-jax.tree_util.register_pytree_node(StepDemand, lambda c: ((), (c.level, c.t_on, c.tau, c.period, c.force_limit)),
+jax.tree_util.register_pytree_node(StepDemand, lambda c: ((), (c.level, c.t_on, float(c.actuator.tau))),
                                    lambda aux, _: StepDemand(*aux))
 
 
 def test_actuator_lag_is_first_order():
     tau, dt, t_on = 0.02, 1e-4, 0.1
-    tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), StepDemand(1000.0, t_on, tau=tau), speed=SPEED, dt=dt,
-                     duration=0.3)
+    tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), StepDemand(1000.0, t_on, tau=tau), speed=SPEED, run=vj.Run(dt=dt, duration=0.3))
     t = np.asarray(tr.t)
     f = np.asarray(tr.force)[:, 0]
     after = t >= t_on
@@ -102,8 +101,7 @@ def test_actuator_lag_is_first_order():
 
 def test_control_period_holds_the_force():
     dt, m = 1e-4, 10
-    tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(period=m * dt), speed=SPEED, dt=dt,
-                     duration=0.6)
+    tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(actuator=vj.Actuator(period=m * dt)), speed=SPEED, run=vj.Run(dt=dt, duration=0.6))
     f = np.asarray(tr.force)
     blocks = f[: (len(f) // m) * m].reshape(-1, m, 2)
     np.testing.assert_array_equal(blocks, np.repeat(blocks[:, :1, :], m, axis=1))
@@ -111,9 +109,9 @@ def test_control_period_holds_the_force():
 
 
 def test_skyhook_is_minus_c_sky_times_body_velocity():
-    tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.Skyhook(3000.0), speed=SPEED, duration=1.0)
+    tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.Skyhook(3000.0), speed=SPEED, run=vj.Run(duration=1.0))
     np.testing.assert_allclose(np.asarray(tr.force), -3000.0 * np.asarray(tr.point_vel), rtol=1e-12, atol=1e-12)
-    passive = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), speed=SPEED, duration=1.0)
+    passive = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), speed=SPEED, run=vj.Run(duration=1.0))
     assert vj.rms(tr.body_acc, tr.t) < vj.rms(passive.body_acc, passive.t)
 
 
@@ -122,7 +120,7 @@ def test_smc_boundary_layer_reaches_and_stays_in_the_layer():
     alpha, k, phi = 20.0, 500.0, 1e-3
     c = vj.SMC(alpha=alpha, k=k, boundary="sat", phi=phi)
     r0 = np.array([5e-3, 0.0])  # body 5 mm above equilibrium: s0 = −α·5 mm = −0.1 m/s on both actuators
-    tr = vj.simulate(veh, vj.paper_bridge(), c, speed=SPEED, duration=1.2, initial_body=(r0, np.zeros(2)))
+    tr = vj.simulate(veh, vj.paper_bridge(), c, speed=SPEED, run=vj.Run(duration=1.2), initial_body=(r0, np.zeros(2)))
     s = np.asarray(c.sliding_variable(tr))
     s0 = alpha * 5e-3
     # Reaching time: outside the layer the switching term drives ṡ = −k·B·sgn(s); for equal s on both
@@ -137,7 +135,7 @@ def test_smc_boundary_layer_reaches_and_stays_in_the_layer():
 def test_smc_sign_chatters_at_the_step_rate_with_bounded_force():
     veh = vj.paper_bogie()
     c = vj.paper_smc()
-    tr = vj.simulate(veh, vj.paper_bridge(), c, speed=SPEED, duration=1.0)
+    tr = vj.simulate(veh, vj.paper_bridge(), c, speed=SPEED, run=vj.Run(duration=1.0))
     s = np.asarray(c.sliding_variable(tr))
     # Chattering: sgn(s) flips at a large fraction of steps (a sliding regime), and the switching part of
     # the force is exactly ±k, so |U| ≤ |u_eq| + k.
@@ -151,7 +149,7 @@ def test_smc_sign_chatters_at_the_step_rate_with_bounded_force():
 
 
 def _rms_acc(controller):
-    tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), controller, speed=SPEED, duration=1.0)
+    tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), controller, speed=SPEED, run=vj.Run(duration=1.0))
     return vj.rms(tr.body_acc, tr.t)
 
 
@@ -176,8 +174,11 @@ BAD = [
     (lambda: vj.PID(1.0, 0.0, np.inf), "PID.kd"), (lambda: vj.SMC(alpha=0.0, k=1.0), "SMC.alpha"),
     (lambda: vj.SMC(alpha=1.0, k=-1.0), "SMC.k"), (lambda: vj.SMC(alpha=1.0, k=1.0, phi=0.0), "SMC.phi"),
     (lambda: vj.SMC(alpha=1.0, k=1.0, boundary="smooth"), "SMC.boundary"),
-    (lambda: vj.Skyhook(-5.0), "Skyhook.c_sky"), (lambda: vj.paper_pid(tau=-0.1), "PID.tau"),
-    (lambda: vj.paper_pid(force_limit=0.0), "PID.force_limit"), (lambda: vj.paper_pid(period=-1e-3), "PID.period"),
+    (lambda: vj.Skyhook(-5.0), "Skyhook.c_sky"), (lambda: vj.Actuator(tau=-0.1), "Actuator.tau"),
+    (lambda: vj.Actuator(force_limit=0.0), "Actuator.force_limit"), (lambda: vj.Actuator(period=-1e-3), "Actuator.period"),
+    (lambda: vj.Actuator(force_limit=float("nan")), "Actuator.force_limit"),
+    (lambda: vj.Actuator(tau=np.ones(2)), "Actuator.tau"),
+    (lambda: vj.PID(1.0, 0.0, 0.0, actuator=1000.0), "PID.actuator"),
 ]
 
 
@@ -188,9 +189,9 @@ def test_bad_controller_input(make, name):
 
 
 def test_period_must_be_a_whole_multiple_of_dt(monkeypatch):
-    monkeypatch.setattr(simulate_module, "_rollout", lambda *a, **k: pytest.fail("compiled before validating"))
+    monkeypatch.setattr(simulate_module, "rollout", lambda *a, **k: pytest.fail("compiled before validating"))
     with pytest.raises(ValueError, match="period"):
-        vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(period=2.5e-4), speed=SPEED, dt=1e-4)
+        vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(actuator=vj.Actuator(period=2.5e-4)), speed=SPEED, run=vj.Run(dt=1e-4))
     with pytest.raises(ValueError, match="PID.kp has 3 entries"):
         vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.PID(np.ones(3), 0.0, 0.0), speed=SPEED)
     with pytest.raises(ValueError, match="SMC needs at most one actuator per body DOF"):
@@ -199,7 +200,7 @@ def test_period_must_be_a_whole_multiple_of_dt(monkeypatch):
 
 def test_gradient_through_a_controller_with_a_control_period():
     # The period is a static setting, so the gains stay differentiable when it is set.
-    f = lambda kp: _rms_acc(vj.PID(kp, 42264.0, 20765.0, period=5e-4))  # noqa: E731
+    f = lambda kp: _rms_acc(vj.PID(kp, 42264.0, 20765.0, actuator=vj.Actuator(period=5e-4)))  # noqa: E731
     g = float(jax.grad(f)(11989.0))
     h = 1e-4 * 11989.0
     assert g == pytest.approx(float((f(11989.0 + h) - f(11989.0 - h)) / (2 * h)), rel=1e-6)

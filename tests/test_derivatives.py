@@ -19,8 +19,7 @@ def rms_acc(log_gains, bridge_E):
     kp, ki, kd = jnp.exp(log_gains)
     b = vj.paper_bridge()
     bridge = vj.Bridge(L=b.L, E=bridge_E, I=b.I, mu=b.mu, c=b.c)
-    traj = vj.simulate(vj.paper_bogie(), bridge, vj.PID(kp, ki, kd, force_limit=1e3, tau=5e-3), speed=SPEED,
-                       duration=0.6)
+    traj = vj.simulate(vj.paper_bogie(), bridge, vj.PID(kp, ki, kd, actuator=vj.Actuator(force_limit=1e3, tau=5e-3)), speed=SPEED, run=vj.Run(duration=0.6))
     return jnp.sqrt(jnp.mean(traj.body_acc ** 2))
 
 
@@ -92,10 +91,10 @@ def test_non_scalar_outputs_and_integer_parameters_are_refused():
 def test_tuner_forward_and_reverse_reach_the_same_gains():
     # The whole record at 300 km/h (well conditioned: converges in 7 evaluations); the two gradients
     # differ by rounding, which three L-BFGS iterations do not amplify beyond 1e-8.
-    kw = dict(speeds=SPEED, force_limit=1e3, tau=5e-3, max_steps=3, unroll=2)
-    fwd = tuning.tune(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), gradient="forward", **kw)
-    rev = tuning.tune(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), gradient="reverse", **kw)
-    assert fwd.settings["gradient"] == "forward" and rev.settings["gradient"] == "reverse"
+    pid = vj.paper_pid(vj.Actuator(force_limit=1e3, tau=5e-3))
+    fwd, rev = (tuning.tune(vj.paper_bogie(), vj.paper_bridge(), pid, speeds=SPEED,
+                            optimizer=tuning.Optimizer(max_steps=3, gradient=mode)) for mode in ("forward", "reverse"))
+    assert fwd.settings.optimizer.gradient == "forward" and rev.settings.optimizer.gradient == "reverse"
     assert fwd.evaluations == rev.evaluations
     for name in ("kp", "ki", "kd"):
         assert getattr(fwd.controller, name) == pytest.approx(getattr(rev.controller, name), rel=1e-8)
@@ -103,18 +102,19 @@ def test_tuner_forward_and_reverse_reach_the_same_gains():
 
 
 def test_auto_gradient_chooses_by_the_number_of_coordinates():
-    base = dict(speeds=SPEED, force_limit=1e3, duration=0.3)
-    few = prepare(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), **base)
+    base = dict(speeds=SPEED, run=vj.Run(duration=0.3))
+    pid = vj.paper_pid(vj.Actuator(force_limit=1e3))
+    few = prepare(vj.paper_bogie(), vj.paper_bridge(), pid, **base)
     assert few.space.size == 3 and few.method.gradient == "forward"
-    assert few.structure.unroll == 2
+    assert few.structure.executor.unroll == 2 and few.structure.executor.block == 1  # one flat loop, unroll 2
     trn = vj.zeng2014_train("TMMTTM")  # 24 primary actuators × 3 gains each
-    many = prepare(trn, vj.zeng2014_bridge(), vj.paper_pid(), per_actuator=True, **base)
+    many = prepare(trn, vj.zeng2014_bridge(), pid, gains=tuning.Gains(per_actuator=True), **base)
     assert many.space.size == 72 > FORWARD_MAX_PARAMETERS and many.method.gradient == "reverse"
-    assert many.structure.unroll == 1
-    forced = prepare(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), gradient="reverse", unroll=3, **base)
-    assert forced.method.gradient == "reverse" and forced.structure.unroll == 3
+    assert many.structure.executor.unroll == 1
+    forced = prepare(vj.paper_bogie(), vj.paper_bridge(), pid, optimizer=tuning.Optimizer(gradient="reverse"), **base)
+    assert forced.method.gradient == "reverse" and forced.structure.executor.unroll == 1
     with pytest.raises(ValueError, match="gradient must be one of auto, forward, reverse"):
-        prepare(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), gradient="backward", **base)
+        prepare(vj.paper_bogie(), vj.paper_bridge(), pid, optimizer=tuning.Optimizer(gradient="backward"), **base)
 
 
 def test_the_tuner_step_differentiates_by_the_chosen_mode(monkeypatch):
@@ -130,7 +130,8 @@ def test_the_tuner_step_differentiates_by_the_chosen_mode(monkeypatch):
         return forward_mode(f)
 
     monkeypatch.setattr(optimize, "forward_mode", counting)
-    prep = prepare(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speeds=SPEED, force_limit=1e3, duration=0.05)
+    prep = prepare(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(vj.Actuator(force_limit=1e3)), speeds=SPEED,
+                   run=vj.Run(duration=0.05))
     state = optimize.init_state(prep.method, prep.space.coordinates(prep.template))
     for mode, wrapped in (("forward", 1), ("reverse", 0)):
         calls.clear()

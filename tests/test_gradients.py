@@ -14,14 +14,14 @@ DURATION = 1.0  # covers the crossing and the peak accelerations; keeps the test
 def rms_acc_bridge(E):
     b = vj.paper_bridge()
     bridge = vj.Bridge(L=b.L, E=E, I=b.I, mu=b.mu, c=b.c)
-    traj = vj.simulate(vj.paper_bogie(), bridge, speed=SPEED, duration=DURATION)
+    traj = vj.simulate(vj.paper_bogie(), bridge, speed=SPEED, run=vj.Run(duration=DURATION))
     return vj.rms(traj.body_acc, traj.t)
 
 
 def rms_acc_vehicle(k):
     v = vj.paper_bogie()
     vehicle = vj.Vehicle(**{**v.__dict__, "k": k * jnp.ones(2)})
-    traj = vj.simulate(vehicle, vj.paper_bridge(), speed=SPEED, duration=DURATION)
+    traj = vj.simulate(vehicle, vj.paper_bridge(), speed=SPEED, run=vj.Run(duration=DURATION))
     return vj.rms(traj.body_acc, traj.t)
 
 
@@ -41,14 +41,13 @@ def test_grad_matches_central_differences(f, x0):
 
 def test_grad_wrt_speed_and_jit_vmap():
     def peak_mid(v):
-        traj = vj.simulate(vj.moving_force(1e5), vj.paper_bridge(), speed=v, duration=0.8)
+        traj = vj.simulate(vj.moving_force(1e5), vj.paper_bridge(), speed=v, run=vj.Run(duration=0.8))
         return jnp.max(jnp.abs(traj.midspan))
 
     speeds = jnp.array([70.0, 80.0])
     vm = jax.vmap(peak_mid)(speeds)
     np.testing.assert_allclose(vm, [peak_mid(70.0), peak_mid(80.0)], rtol=1e-12)
-    g = jax.grad(lambda v: vj.rms(vj.simulate(vj.moving_force(1e5), vj.paper_bridge(), speed=v,
-                                              duration=0.5).midspan, jnp.arange(5000) * 1e-4))(80.0)
+    g = jax.grad(lambda v: vj.rms(vj.simulate(vj.moving_force(1e5), vj.paper_bridge(), speed=v, run=vj.Run(duration=0.5)).midspan, jnp.arange(5000) * 1e-4))(80.0)
     assert np.isfinite(float(g))
 
 

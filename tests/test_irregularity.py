@@ -35,7 +35,7 @@ def test_periodogram_of_a_sample_equals_the_target(spectrum, kw):
     L = 2 * math.pi / d
     N = 8192
     x = np.arange(N) * (L / N)
-    r = np.asarray(ir.evaluate(prof, x)[0])
+    r = np.asarray(ir.rail_profile(prof, x)[0])
     X = np.fft.rfft(r)
     per = 2 * np.abs(X[1:n + 1]) ** 2 / (N**2 * d)
     target = ir.SPECTRA[spectrum](d * np.arange(1, n + 1), **kw)
@@ -61,8 +61,8 @@ def test_samples_are_seeded():
 def test_closed_form_derivatives_equal_autodiff():
     prof = ir.sample("german", n_components=300, seed=2)
     x = jnp.linspace(0.0, 50.0, 41)
-    r, d1, d2 = ir.evaluate(prof, x)
-    f = lambda s: ir.evaluate(prof, s)[0]  # noqa: E731
+    r, d1, d2 = ir.rail_profile(prof, x)
+    f = lambda s: ir.rail_profile(prof, s)[0]  # noqa: E731
     g1 = jax.vmap(jax.grad(f))(x)
     g2 = jax.vmap(jax.grad(jax.grad(f)))(x)
     np.testing.assert_allclose(d1, g1, rtol=1e-10, atol=1e-14)
@@ -71,14 +71,14 @@ def test_closed_form_derivatives_equal_autodiff():
 
 def test_step_ramp_and_sine():
     st = ir.step(0.01, at=10.0, length=2.0)
-    r, d1, d2 = (np.asarray(v) for v in ir.evaluate(st, np.array([0.0, 9.0, 10.0, 11.0, 30.0])))
+    r, d1, d2 = (np.asarray(v) for v in ir.rail_profile(st, np.array([0.0, 9.0, 10.0, 11.0, 30.0])))
     np.testing.assert_allclose(r, [0.0, 0.0, 0.005, 0.01, 0.01], atol=1e-15)
     assert d1[0] == 0 and d1[-1] == 0 and d1[2] == pytest.approx(math.pi * 0.01 / 4)  # πh/2ℓ
     rp = ir.ramp(0.02, at=5.0, length=4.0)
-    np.testing.assert_allclose(np.asarray(ir.evaluate(rp, np.array([5.0, 7.0, 9.0]))[0]), [0.0, 0.01, 0.02],
+    np.testing.assert_allclose(np.asarray(ir.rail_profile(rp, np.array([5.0, 7.0, 9.0]))[0]), [0.0, 0.01, 0.02],
                                atol=1e-15)
     sn = ir.sine(0.001, wavelength=20.0)
-    assert float(ir.evaluate(sn, 10.0)[0]) == pytest.approx(-0.001)
+    assert float(ir.rail_profile(sn, 10.0)[0]) == pytest.approx(-0.001)
 
 
 def test_measured_profile_from_csv_passes_through_its_samples(tmp_path):
@@ -88,8 +88,8 @@ def test_measured_profile_from_csv_passes_through_its_samples(tmp_path):
     path = tmp_path / "profile.csv"
     path.write_text("x_m,r_m\n" + "".join(f"{a:.17g},{b:.17g}\n" for a, b in zip(x, r)))
     prof = ir.read_csv(path)
-    np.testing.assert_allclose(np.asarray(ir.evaluate(prof, x)[0]), r, atol=1e-13)
-    assert float(ir.evaluate(prof, 0.0)[0]) == pytest.approx(r[0], abs=1e-13)  # held before the record
+    np.testing.assert_allclose(np.asarray(ir.rail_profile(prof, x)[0]), r, atol=1e-13)
+    assert float(ir.rail_profile(prof, 0.0)[0]) == pytest.approx(r[0], abs=1e-13)  # held before the record
     smooth = ir.read_csv(path, max_wavenumber=2 * math.pi / 2.0)  # wavelengths >= 2 m only
     assert np.asarray(smooth.wavenumber).max() <= 2 * math.pi / 2.0
 

@@ -62,7 +62,7 @@ def test_midspan_matches_fryba_series(alpha, c):
     v = alpha * omega1 * bridge.L / np.pi
     t_exit = bridge.L / v
     # 20 modes: the neglected odd modes (21, 23, …) carry < 3e-5 of the static deflection.
-    traj = vj.simulate(vj.moving_force(P), bridge, speed=v, dt=5e-4, duration=t_exit + 2.0, n_modes=20)
+    traj = vj.simulate(vj.moving_force(P), bridge, speed=v, run=vj.Run(dt=5e-4, duration=t_exit + 2.0, n_modes=20))
     t = np.asarray(traj.t)
     ref = fryba_midspan(bridge, v, t)
     w_static = P * bridge.L**3 / (48 * bridge.E * bridge.I)
@@ -76,7 +76,7 @@ def test_free_vibration_after_exit_is_continuous():
     bridge = vj.paper_bridge()
     v = 300 / 3.6
     dt = 1e-4
-    traj = vj.simulate(vj.moving_force(P), bridge, speed=v, dt=dt, duration=1.2, n_modes=8)
+    traj = vj.simulate(vj.moving_force(P), bridge, speed=v, run=vj.Run(dt=dt, duration=1.2, n_modes=8))
     t = np.asarray(traj.t)
     i = np.searchsorted(t, bridge.L / v)
     qd = np.asarray(traj.modal_vel)
@@ -95,7 +95,7 @@ def test_quasi_static_crossing_follows_influence_line():
     bridge = vj.Bridge(L=60.0, E=2.07e11, I=0.174, mu=2.0e4, c=1750.0)
     omega1 = float(vj.natural_frequencies(bridge, 1)[0])
     v = 0.002 * omega1 * bridge.L / np.pi  # speed parameter α = 0.002
-    traj = vj.simulate(vj.moving_force(P), bridge, speed=v, dt=2e-3, duration=bridge.L / v, n_modes=5)
+    traj = vj.simulate(vj.moving_force(P), bridge, speed=v, run=vj.Run(dt=2e-3, duration=bridge.L / v, n_modes=5))
     x = np.asarray(traj.axle_position)[:, 0]
     xs = np.minimum(x, bridge.L - x)
     influence = P * xs * (3 * bridge.L**2 - 4 * xs**2) / (48 * bridge.E * bridge.I)

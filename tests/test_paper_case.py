@@ -5,13 +5,14 @@ import numpy as np
 import pytest
 
 import vbi_jax as vj
+from vbi_jax.rollout import block_size
 
 SPEED = 300 / 3.6
 
 
 @pytest.fixture(scope="module")
 def passive():
-    return vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speed=SPEED, dt=1e-4, n_modes=4)
+    return vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speed=SPEED, run=vj.Run(dt=1e-4, n_modes=4))
 
 
 def test_passive_peaks_match_paper(passive):
@@ -62,8 +63,7 @@ def test_wheels_follow_the_beam(passive):
 
 def test_float32_agrees_with_float64(passive):
     s64 = vj.summary(passive)
-    t32 = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speed=SPEED, dt=1e-4, n_modes=4,
-                      dtype=jnp.float32)
+    t32 = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speed=SPEED, run=vj.Run(dt=1e-4, n_modes=4), dtype=jnp.float32)
     assert t32.body_disp.dtype == jnp.float32
     s32 = vj.summary(t32)
     for key in ("max_body_disp", "max_body_acc", "max_midspan"):
@@ -73,10 +73,10 @@ def test_float32_agrees_with_float64(passive):
 def test_wheel_inertia_is_in_the_model():
     # MODEL.md: the wheel-inertia terms change the paper case by well under 1 %, but they are there.
     bridge = vj.paper_bridge()
-    full = vj.simulate(vj.paper_bogie(), bridge, speed=SPEED, duration=1.0)
+    full = vj.simulate(vj.paper_bogie(), bridge, speed=SPEED, run=vj.Run(duration=1.0))
     veh = vj.paper_bogie()
     light = vj.Vehicle(**{**veh.__dict__, "wheel_mass": np.zeros(2), "axle_loads": np.full(2, 1780 * 9.81)})
-    no_inertia = vj.simulate(light, bridge, speed=SPEED, duration=1.0)
+    no_inertia = vj.simulate(light, bridge, speed=SPEED, run=vj.Run(duration=1.0))
     rel = float(jnp.max(jnp.abs(full.midspan - no_inertia.midspan)) / jnp.max(jnp.abs(full.midspan)))
     assert 1e-5 < rel < 1e-2
 
@@ -85,15 +85,14 @@ def test_blocked_time_loop_equals_the_flat_loop():
     """``simulate`` runs its time loop in blocks of steps sized for XLA's sequential executor; the
     sweeps and the tuner run one flat loop.  Same arithmetic in the same order: equal to rounding, for
     a step count that is not a whole number of blocks too (the last block runs past it)."""
-    from vbi_jax.simulate import inner_steps
-
-    assert inner_steps(16, 22, 8) == 2 and inner_steps(16, 22, 4) == 4 and inner_steps(40, 22, 8) == 1
+    assert block_size(16, 22, 8) == 2 and block_size(16, 22, 4) == 4 and block_size(40, 22, 8) == 1
     veh, br, c = vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid()
-    run = dict(speed=SPEED, dt=1e-4, duration=0.8001, n_modes=4)  # 8001 steps
-    blocked, flat = vj.simulate(veh, br, c, **run), vj.simulate(veh, br, c, block=1, **run)
-    assert blocked.t.shape == (8001,)
+    crossing = vj.plan(veh, br, c, speed=SPEED, run=vj.Run(dt=1e-4, duration=0.8001, n_modes=4))  # 8001 steps
+    blocked = vj.simulate(veh, br, c, speed=SPEED, run=vj.Run(dt=1e-4, duration=0.8001, n_modes=4))
+    flat = vj.rollout(crossing, vj.History(), vj.Executor(block=1))
+    chunked = vj.rollout(crossing, vj.History(), vj.Executor(chunk=1000))  # 9 chunks of blocks
+    assert blocked.t.shape == flat.t.shape == chunked.t.shape == (8001,)
     for name in ("body_acc", "modal", "force", "contact_force"):
-        a, b = np.asarray(getattr(blocked, name)), np.asarray(getattr(flat, name))
-        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.abs(b).max(), err_msg=name)
-    with pytest.raises(ValueError, match="block must be an integer in \\[1, 64\\]"):
-        vj.simulate(veh, br, c, block=0, **run)
+        for other in (flat, chunked):
+            a, b = np.asarray(getattr(blocked, name)), np.asarray(getattr(other, name))
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.abs(b).max(), err_msg=name)

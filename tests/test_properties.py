@@ -15,6 +15,7 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 import vbi_jax as vj  # noqa: E402
+from vbi_jax.trajectory import describe_status  # noqa: E402
 
 SETTINGS = settings(max_examples=12, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -48,8 +49,8 @@ def bridges(draw):
 @given(vehicle=half_cars(), bridge=bridges(), speed=st.floats(10.0, 100.0),
        gains=st.tuples(log_uniform(1e2, 1e5), log_uniform(1e2, 1e5), log_uniform(1e2, 1e5)))
 def test_valid_parameters_give_finite_runs_within_bounds(vehicle, bridge, speed, gains):
-    tr = vj.simulate(vehicle, bridge, vj.PID(*gains, force_limit=5e3), speed=speed, dt=2e-4, duration=0.6)
-    assert int(tr.status) == 0, vj.simulate.__globals__["describe_status"](tr.status, tr.failed_step, 2e-4)
+    tr = vj.simulate(vehicle, bridge, vj.PID(*gains, actuator=vj.Actuator(force_limit=5e3)), speed=speed, run=vj.Run(dt=2e-4, duration=0.6))
+    assert int(tr.status) == 0, describe_status(tr.status, tr.failed_step, 2e-4)
     for name in ("body_acc", "midspan", "contact_force", "force"):
         assert np.all(np.isfinite(np.asarray(getattr(tr, name)))), name
 
@@ -57,9 +58,9 @@ def test_valid_parameters_give_finite_runs_within_bounds(vehicle, bridge, speed,
 @SETTINGS
 @given(vehicle=half_cars(), bridge=bridges(), speed=st.floats(10.0, 100.0))
 def test_zero_gains_are_the_passive_system(vehicle, bridge, speed):
-    kw = dict(speed=speed, dt=2e-4, duration=0.6)
+    kw = dict(speed=speed, run=vj.Run(dt=2e-4, duration=0.6))
     passive = vj.simulate(vehicle, bridge, vj.Passive(), **kw)
-    for zero in (vj.PID(0.0, 0.0, 0.0), vj.Skyhook(0.0), vj.PID(0.0, 0.0, 0.0, force_limit=100.0, tau=0.01)):
+    for zero in (vj.PID(0.0, 0.0, 0.0), vj.Skyhook(0.0), vj.PID(0.0, 0.0, 0.0, actuator=vj.Actuator(force_limit=100.0, tau=0.01))):
         tr = vj.simulate(vehicle, bridge, zero, **kw)
         for name in ("body_acc", "body_pitch", "midspan", "contact_force"):
             np.testing.assert_array_equal(np.asarray(getattr(tr, name)), np.asarray(getattr(passive, name)), name)
@@ -75,7 +76,7 @@ def test_a_slow_force_follows_the_static_influence_line(bridge, load, stop):
     v = 0.002 * 2 * f1 * bridge.L
     n = 20000
     duration = stop * bridge.L / v
-    tr = vj.simulate(vj.moving_force(load), bridge, speed=v, dt=duration / n, duration=duration, n_modes=6)
+    tr = vj.simulate(vj.moving_force(load), bridge, speed=v, run=vj.Run(dt=duration / n, duration=duration, n_modes=6))
     x = np.asarray(tr.axle_position)[:, 0]
     xs = np.minimum(x, bridge.L - x)
     EI = float(bridge.E * bridge.I)

@@ -48,7 +48,7 @@ def reference(v, n, t_eval):
 def test_biggs_case_matches_independent_scipy_integration():
     v = 100 / 3.6
     n = 5
-    traj = vj.simulate(vj.biggs_vehicle(), vj.biggs_bridge(), speed=v, dt=1e-4, duration=1.4, n_modes=n)
+    traj = vj.simulate(vj.biggs_vehicle(), vj.biggs_bridge(), speed=v, run=vj.Run(dt=1e-4, duration=1.4, n_modes=n))
     t = np.asarray(traj.t)
     body, midspan = reference(v, n, t)
     # RK4 at dt = 1e-4 on a problem whose fastest mode is ω5 ≈ 750 rad/s: ω·dt = 0.075, global error
@@ -69,11 +69,11 @@ def test_rk4_is_fourth_order():
     v = 100 / 3.6
     n = 3
     t_end = 0.6
-    ref = vj.simulate(vj.biggs_vehicle(), vj.biggs_bridge(), speed=v, dt=t_end / 19200, duration=t_end, n_modes=n)
+    ref = vj.simulate(vj.biggs_vehicle(), vj.biggs_bridge(), speed=v, run=vj.Run(dt=t_end / 19200, duration=t_end, n_modes=n))
     steps = np.array([150, 300, 600, 1200])
     errors = []
     for ns in steps:
-        traj = vj.simulate(vj.biggs_vehicle(), vj.biggs_bridge(), speed=v, dt=t_end / ns, duration=t_end, n_modes=n)
+        traj = vj.simulate(vj.biggs_vehicle(), vj.biggs_bridge(), speed=v, run=vj.Run(dt=t_end / ns, duration=t_end, n_modes=n))
         # Compare every sample of the coarse grid with the same instant on the reference grid.
         stride = 19200 // ns
         errors.append(np.max(np.abs(np.asarray(traj.body_disp) - np.asarray(ref.body_disp)[::stride])))

@@ -10,11 +10,20 @@ import numpy as np
 import pytest
 
 import vbi_jax as vj
+from vbi_jax.metrics import PEAKS, SUMMARY
+from vbi_jax.sweep import METRIC_FIELDS, SweepResult
 
 KMH = 1 / 3.6
 COMFORT = ("rms_body_acc_wk", "rms_body_acc_wb", "sperling_wz")
 FIELDS = ["max_body_disp", "t_max_body_disp", "max_body_acc", "t_max_body_acc", "max_midspan", "t_max_midspan",
           "rms_body_disp", "rms_body_acc", "rms_body_acc_wk", "rms_body_acc_wb", "sperling_wz"]
+
+
+def test_sweep_result_carries_every_summary_metric():
+    # SweepResult's metric fields are the metrics reducer's: one definition (vbi_jax.metrics.METRICS)
+    assert set(METRIC_FIELDS) == set(SUMMARY) | {f"t_{n}" for n in PEAKS}
+    assert set(METRIC_FIELDS) | {"speed", "n_steps", "dt", "status", "failed_step", "rms_window",
+                                 "histories"} == set(SweepResult._fields)
 
 
 def test_sweep_equals_single_simulations():
@@ -34,12 +43,13 @@ def test_sweep_equals_single_simulations():
 
 def test_chunked_grouped_and_unchunked_sweeps_are_equal():
     speeds = np.linspace(100, 400, 6) * KMH
-    a = vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speeds, duration=0.8)
-    b = vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speeds, duration=0.8, batch_size=4)
-    c = vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speeds[::-1], duration=0.8, groups=3)
-    for f in FIELDS + ["max_force"]:
-        np.testing.assert_allclose(getattr(b, f), getattr(a, f), rtol=1e-12)
-        np.testing.assert_allclose(getattr(c, f)[::-1], getattr(a, f), rtol=1e-12)
+    run = vj.Run(duration=0.8)
+    a = vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speeds, run=run)
+    b = vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speeds, run=run, batch_size=4)
+    c = vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speeds[::-1], run=run, groups=3)
+    for f in METRIC_FIELDS:
+        np.testing.assert_allclose(getattr(b, f), getattr(a, f), rtol=1e-12, err_msg=f)
+        np.testing.assert_allclose(getattr(c, f)[::-1], getattr(a, f), rtol=1e-12, err_msg=f)
 
 
 def test_parameter_batches_and_histories():
@@ -56,7 +66,7 @@ def test_parameter_batches_and_histories():
     for f in FIELDS + ["max_force", "t_max_force", "rms_window"]:
         np.testing.assert_allclose(getattr(res, f), getattr(plain, f), rtol=1e-12, err_msg=f)
     gains = vj.batch([vj.PID(kp, 42264.0, 20765.0) for kp in (6000.0, 11989.0, 24000.0)])
-    by_gain = vj.sweep(vj.paper_bogie(), vj.paper_bridge(), gains, 300 * KMH, window="crossing")
+    by_gain = vj.sweep(vj.paper_bogie(), vj.paper_bridge(), gains, 300 * KMH, run=vj.Run(window="crossing"))
     assert by_gain.rms_window[0, 1] == pytest.approx(62.5 / (300 * KMH))
     assert np.all(np.diff(by_gain.max_body_disp) < 0)  # stiffer PID, less body motion
 
@@ -70,8 +80,10 @@ def test_bad_sweep_input():
         vj.sweep(vj.paper_bogie(), vj.batch([vj.paper_bridge()] * 2), vj.Passive(), [80.0, 90.0, 100.0])
     with pytest.raises(ValueError, match="batch_size"):
         vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), [80.0], batch_size=0)
-    with pytest.raises(ValueError, match="window"):
-        vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), [80.0], window="all")
+    with pytest.raises(ValueError, match="Run.window"):
+        vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), [80.0], run=vj.Run(window="all"))
+    with pytest.raises(ValueError, match="run must be a vbi_jax.Run"):
+        vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), [80.0], run={"dt": 1e-4})
 
 
 SHARD_SCRIPT = textwrap.dedent("""
@@ -81,8 +93,8 @@ SHARD_SCRIPT = textwrap.dedent("""
     assert jax.device_count() == 2, jax.devices()
     speeds = np.linspace(150, 350, 5) / 3.6
     args = (vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speeds)
-    a = vj.sweep(*args, duration=0.8)
-    b = vj.sweep(*args, duration=0.8, devices=jax.devices()[:1])
+    a = vj.sweep(*args, run=vj.Run(duration=0.8))
+    b = vj.sweep(*args, run=vj.Run(duration=0.8), devices=jax.devices()[:1])
     print(json.dumps({"sharded": a.max_body_acc.tolist(), "single": b.max_body_acc.tolist(),
                       "mid_a": a.max_midspan.tolist(), "mid_b": b.max_midspan.tolist()}))
 """)
@@ -102,7 +114,7 @@ def paper_sweeps():
     # The paper's grid, 28.8–540 km/h in 3.6 km/h steps (143 speeds).  dt = 2e-4 s halves the cost; at
     # ω4·dt = 0.012 the RK4 error is ~1e-9 relative, far below these tolerances (checked at one speed).
     speeds = np.arange(28.8, 540.0 + 1e-9, 3.6) * KMH
-    run = lambda c: vj.sweep(vj.paper_bogie(), vj.paper_bridge(), c, speeds, dt=2e-4, groups=4)  # noqa: E731
+    run = lambda c: vj.sweep(vj.paper_bogie(), vj.paper_bridge(), c, speeds, run=vj.Run(dt=2e-4), groups=4)  # noqa: E731
     return speeds / KMH, run(vj.Passive()), run(vj.paper_pid())
 
 
@@ -128,6 +140,6 @@ def test_paper_speed_sweep(paper_sweeps):
     _, at1 = _local_peak(kmh, passive.max_midspan, 28.8, 80.0)
     _, at2 = _local_peak(kmh, passive.max_midspan, 100.0, 200.0)
     assert abs(at1 - 40.0) <= 10.0 and abs(at2 - 149.0) <= 10.0
-    one = vj.summary(vj.simulate(vj.paper_bogie(), vj.paper_bridge(), speed=133.2 * KMH, dt=1e-4))
+    one = vj.summary(vj.simulate(vj.paper_bogie(), vj.paper_bridge(), speed=133.2 * KMH))
     i = int(np.argmin(np.abs(kmh - 133.2)))
     assert passive.max_body_disp[i] == pytest.approx(one["max_body_disp"], rel=1e-4)

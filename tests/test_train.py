@@ -25,12 +25,12 @@ def test_zeng2014_cars_have_their_published_frequencies():
     # Zeng et al. (2014) Table 1 prints, to two decimals, the car-body bounce and pitch and the bogie
     # bounce and pitch frequencies.  This model on rigid track (wheels fixed) has the same numbers:
     # tolerance 0.006 Hz = half the printed resolution plus the weak bounce–pitch coupling.
-    f = np.sort(assembly.natural_frequencies(vj.zeng2014_trailer_car().assemble())[0])
+    f = np.sort(assembly.rigid_track_frequencies(vj.zeng2014_trailer_car().assemble())[0])
     assert f[[0, 1, 2, 4]] == pytest.approx([0.75, 0.84, 6.00, 7.10], abs=0.006)
     # The motor car's car-body pair matches; its bogie pair (printed 4.78 bounce, 6.28 pitch) is this
     # model's pitch (2 k1 l_t² / I_t) and bounce ((2 k1 + k2) / M_t): the same two numbers, swapped rows.
     car = vj.zeng2014_motor_car()
-    f = np.sort(assembly.natural_frequencies(car.assemble())[0])
+    f = np.sort(assembly.rigid_track_frequencies(car.assemble())[0])
     assert f[[0, 1]] == pytest.approx([0.84, 0.97], abs=0.006)
     lt = car.half_wheelbase
     assert np.sqrt(2 * car.k1 * lt**2 / car.bogie_inertia) / (2 * np.pi) == pytest.approx(4.78, abs=0.006)
@@ -67,8 +67,7 @@ def test_contact_forces_balance_the_weight_and_the_inertia(actuation):
     # every instant; on the span, Newton for the whole train: Σ R_j − W = Σ M_i r̈_i (bounce DOFs) +
     # Σ Mw_j z̈_j, every internal (secondary, actuator) force cancelling.  Rounding only: 1e-9 of W.
     tr = mixed_train(2, actuation)
-    traj = vj.simulate(tr, vj.zeng2014_bridge(0.01), vj.PID(2e4, 0.0, 5e3), speed=CAR_SPEED, approach=20.0,
-                       duration=1.5, dt=2e-4)
+    traj = vj.simulate(tr, vj.zeng2014_bridge(0.01), vj.PID(2e4, 0.0, 5e3), speed=CAR_SPEED, run=vj.Run(approach=20.0, duration=1.5, dt=2e-4))
     asm = tr.assemble()
     cars = [tr.vehicle(i) for i in range(tr.n_vehicles)]
     W = 9.81 * sum(float(c.body_mass + 2 * c.bogie_mass + 4 * c.wheel_mass) for c in cars)   # from the data
@@ -101,7 +100,7 @@ def test_rigid_secondary_car_is_two_bogies_carrying_the_car():
 
     bogie = vj.half_car(c0.bogie_mass + c0.body_mass / 2, c0.bogie_inertia, lt, lt, k=c0.k1, c=c0.c1,
                         wheel_mass=c0.wheel_mass)
-    run = dict(speed=CAR_SPEED, duration=1.2, dt=1e-4)
+    run = dict(speed=CAR_SPEED, run=vj.Run(duration=1.2, dt=1e-4))
     pair = vj.simulate(vj.train([bogie, bogie], spacing=2 * lc), bridge, **run)
     ref = np.asarray(pair.vehicle_disp)          # (z1, θ1, z2, θ2)
     scale = np.abs(ref).max(axis=0)
@@ -127,8 +126,8 @@ def test_rigid_secondary_car_is_two_bogies_carrying_the_car():
 
 def test_train_of_one_vehicle_is_that_vehicle():
     bogie, bridge = vj.paper_bogie(), vj.paper_bridge()
-    a = vj.simulate(bogie, bridge, vj.paper_pid(), speed=300 / 3.6, duration=1.0)
-    b = vj.simulate(vj.train([bogie], spacing=1.0), bridge, vj.paper_pid(), speed=300 / 3.6, duration=1.0)
+    a = vj.simulate(bogie, bridge, vj.paper_pid(), speed=300 / 3.6, run=vj.Run(duration=1.0))
+    b = vj.simulate(vj.train([bogie], spacing=1.0), bridge, vj.paper_pid(), speed=300 / 3.6, run=vj.Run(duration=1.0))
     for name in ("body_acc", "body_disp", "midspan", "force", "contact_force"):
         assert np.abs(np.asarray(getattr(a, name)) - np.asarray(getattr(b, name))).max() <= 1e-12 * max(
             1.0, float(np.abs(np.asarray(getattr(a, name))).max()))
@@ -137,8 +136,8 @@ def test_train_of_one_vehicle_is_that_vehicle():
 def test_force_train_is_one_vehicle_with_all_its_axles():
     bridge = beam_with_frequency(20.0, 4.0, zeta=0.01)
     D, n = 20.0, 6
-    a = vj.simulate(vj.force_train(1e5, n, D), bridge, speed=60.0, dt=5e-4, n_modes=3)
-    b = vj.simulate(vj.moving_force(1e5, -D * np.arange(n)), bridge, speed=60.0, dt=5e-4, n_modes=3)
+    a = vj.simulate(vj.force_train(1e5, n, D), bridge, speed=60.0, run=vj.Run(dt=5e-4, n_modes=3))
+    b = vj.simulate(vj.moving_force(1e5, -D * np.arange(n)), bridge, speed=60.0, run=vj.Run(dt=5e-4, n_modes=3))
     assert np.abs(np.asarray(a.midspan - b.midspan)).max() < 1e-12 * np.abs(np.asarray(b.midspan)).max()
 
 
@@ -152,7 +151,7 @@ def test_force_train_resonates_at_f1_D_over_i():
     for i in (1, 2):
         v_res = f1 * D / i
         speeds = v_res * np.linspace(0.9, 1.1, 21)
-        res = vj.sweep(tr, bridge, vj.Passive(), speeds, dt=5e-4, n_modes=2, progress=False)
+        res = vj.sweep(tr, bridge, vj.Passive(), speeds, run=vj.Run(dt=5e-4, n_modes=2), progress=False)
         k = int(np.argmax(res.max_midspan))
         assert speeds[k] / v_res - 1 == pytest.approx(0.0, abs=0.011)
         assert res.max_midspan[k] > 2.0 * max(res.max_midspan[0], res.max_midspan[-1])
@@ -167,7 +166,7 @@ def test_force_train_cancellation_at_L_over_D_one_and_a_half():
     residual = {}
     for ratio in (1.0, 1.5):
         L = ratio * D
-        traj = vj.simulate(tr, beam_with_frequency(L, f1), speed=f1 * D, dt=2.5e-4, n_modes=1)
+        traj = vj.simulate(tr, beam_with_frequency(L, f1), speed=f1 * D, run=vj.Run(dt=2.5e-4, n_modes=1))
         after = np.asarray(traj.t) > (L + tr.spread) / (f1 * D) + 1e-3
         w = np.abs(np.asarray(traj.midspan))
         residual[ratio] = w[after].max() / w.max()
@@ -181,7 +180,7 @@ def two_car_rms(k2, kp, E):
     tr = vj.train(cars, spacing=vj.ZENG2014_CAR_LENGTH)
     b = vj.zeng2014_bridge(0.01)
     bridge = vj.Bridge(L=b.L, E=E, I=b.I, mu=b.mu, zeta=b.zeta)
-    traj = vj.simulate(tr, bridge, vj.PID(kp, 1.0e4, 5.0e3), speed=CAR_SPEED, duration=0.8, dt=2e-4)
+    traj = vj.simulate(tr, bridge, vj.PID(kp, 1.0e4, 5.0e3), speed=CAR_SPEED, run=vj.Run(duration=0.8, dt=2e-4))
     return jnp.sqrt(jnp.mean(traj.car_acc**2))
 
 
@@ -207,23 +206,22 @@ def test_sweep_over_a_train_equals_simulate():
     tr = mixed_train(2)
     bridge = vj.zeng2014_bridge(0.01)
     speeds = np.array([200.0, 280.0]) / 3.6
-    res = vj.sweep(tr, bridge, vj.paper_pid(), speeds, dt=2e-4, n_modes=4, window="crossing", progress=False)
+    res = vj.sweep(tr, bridge, vj.paper_pid(), speeds, run=vj.Run(dt=2e-4, n_modes=4, window="crossing"), progress=False)
     assert res.max_car_acc.shape == (2, 2) and res.max_force.shape == (2, 8)
     for i, v in enumerate(speeds):
-        traj = vj.simulate(tr, bridge, vj.paper_pid(), speed=v, dt=2e-4, n_modes=4)
-        w = simulate_module.crossing_window(tr, bridge, v)
+        traj = vj.simulate(tr, bridge, vj.paper_pid(), speed=v, run=vj.Run(dt=2e-4, n_modes=4))
+        w = vj.crossing_window(tr, bridge, v)
         sel = (np.asarray(traj.t) >= w[0]) & (np.asarray(traj.t) <= w[1])
         car = np.asarray(traj.car_acc)[sel]
         assert res.max_car_acc[i] == pytest.approx(np.abs(car).max(axis=0), rel=1e-9)
         assert res.rms_car_acc[i] == pytest.approx(np.sqrt((car**2).mean(axis=0)), rel=1e-9)
         wk = np.asarray(vj.comfort.weight(traj.car_acc, 2e-4, "Wk"))[sel]
         assert res.rms_car_acc_wk[i] == pytest.approx(np.sqrt((wk**2).mean(axis=0)), rel=1e-8)
-        deck = np.abs(np.asarray(traj.deck_acceleration(np.asarray(simulate_module.DECK_POINTS) * bridge.L)))[sel]
+        deck = np.abs(np.asarray(traj.deck_acceleration(np.asarray(vj.metrics.DECK_POINTS) * bridge.L)))[sel]
         assert res.max_deck_acc[i] == pytest.approx(deck.max(), rel=1e-9)
         assert res.max_body_acc[i] == pytest.approx(res.max_car_acc[i][0], rel=1e-12)
     # the histories path computes the same per-car and deck metrics from the full trajectories
-    hist = vj.sweep(tr, bridge, vj.paper_pid(), speeds, dt=2e-4, n_modes=4, window="crossing", histories=True,
-                    progress=False)
+    hist = vj.sweep(tr, bridge, vj.paper_pid(), speeds, run=vj.Run(dt=2e-4, n_modes=4, window="crossing"), histories=True, progress=False)
     for name in ("max_car_acc", "rms_car_acc", "rms_car_acc_wk", "max_deck_acc", "t_max_deck_acc", "max_force"):
         np.testing.assert_allclose(getattr(hist, name), getattr(res, name), rtol=1e-8, atol=1e-15, err_msg=name)
     assert hist.histories.car_acc.shape[-1] == 2
@@ -234,7 +232,7 @@ def test_secondary_actuators_steer_the_car_body():
     # acceleration than passive; SMC with the exact model holds its sliding variable near zero.
     car = vj.zeng2014_trailer_car("secondary")
     bridge = vj.zeng2014_bridge(0.01)
-    run = dict(speed=CAR_SPEED, dt=2e-4)
+    run = dict(speed=CAR_SPEED, run=vj.Run(dt=2e-4))
     passive = vj.simulate(car, bridge, **run)
     pid = vj.simulate(car, bridge, vj.PID(5e5, 0.0, 2e5), **run)
     assert pid.force.shape[1] == 2
@@ -250,7 +248,7 @@ def test_smc_with_the_exact_model_slides_on_a_multi_car_train():
     # the equivalent control is solved block by block (one 4 × 4 input matrix per car)
     tr = mixed_train(2)
     smc = vj.SMC(alpha=20.0, k=200.0, boundary="sat", phi=1e-3)
-    traj = vj.simulate(tr, vj.zeng2014_bridge(0.01), smc, speed=CAR_SPEED, dt=2e-4, duration=1.2)
+    traj = vj.simulate(tr, vj.zeng2014_bridge(0.01), smc, speed=CAR_SPEED, run=vj.Run(dt=2e-4, duration=1.2))
     s = np.asarray(smc.sliding_variable(traj))
     assert s.shape[1] == 8 and np.abs(s).max() < 2e-3
     assert np.abs(np.asarray(traj.point_disp)).max() < 1e-4
@@ -268,7 +266,7 @@ def test_default_duration_under_grad_of_a_stiffness():
     # the default duration needs only the geometry to be concrete, not every vehicle leaf
     def peak(scale):
         car = vj.Car(**{**vj.zeng2014_trailer_car().__dict__, "k1": 1.4e6 * scale})
-        traj = vj.simulate(car, vj.zeng2014_bridge(0.01), speed=CAR_SPEED, dt=4e-4)
+        traj = vj.simulate(car, vj.zeng2014_bridge(0.01), speed=CAR_SPEED, run=vj.Run(dt=4e-4))
         return jnp.max(jnp.abs(traj.body_acc))
 
     assert np.isfinite(float(jax.grad(peak)(1.0)))
@@ -296,7 +294,7 @@ def test_bad_cars_and_trains_are_refused_by_name(make, message):
 
 
 def test_bad_train_runs_are_refused_before_compiling(monkeypatch):
-    monkeypatch.setattr(simulate_module, "_rollout", lambda *a, **k: pytest.fail("compiled before validating"))
+    monkeypatch.setattr(simulate_module, "rollout", lambda *a, **k: pytest.fail("compiled before validating"))
     tr = mixed_train(2)
     with pytest.raises(ValueError, match="PID.kp has 3 entries; the vehicle has 8 actuators"):
         vj.simulate(tr, vj.zeng2014_bridge(), vj.PID(np.ones(3), 0.0, 0.0), speed=CAR_SPEED)
@@ -306,7 +304,8 @@ def test_bad_train_runs_are_refused_before_compiling(monkeypatch):
     masses = vj.train([vj.sprung_mass(1e3, 1e5)] * 2, spacing=5.0)   # 2 DOFs and 2 actuators too, other blocks
     with pytest.raises(ValueError, match="SMC.model must be the same kind of vehicle"):
         vj.simulate(bogies, vj.paper_bridge(), vj.SMC(alpha=10.0, k=1.0, model=masses), speed=CAR_SPEED)
-    with pytest.raises(ValueError, match="force_limit has 3 entries"):
-        vj.simulate(tr, vj.zeng2014_bridge(), vj.PID(1.0, 1.0, 1.0, force_limit=np.ones(3)), speed=CAR_SPEED)
+    with pytest.raises(ValueError, match="Actuator.force_limit must be one limit"):
+        vj.simulate(tr, vj.zeng2014_bridge(), vj.PID(1.0, 1.0, 1.0, actuator=vj.Actuator(force_limit=np.ones(3))),
+                    speed=CAR_SPEED)
     with pytest.raises(ValueError, match="initial_body"):
         vj.simulate(tr, vj.zeng2014_bridge(), speed=CAR_SPEED, initial_body=(np.zeros(6), np.zeros(6)))

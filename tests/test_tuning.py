@@ -1,5 +1,6 @@
 """tuning/: objectives' gradients, the evidence the issue asks for, safeguards and bad input."""
 
+import dataclasses
 import json
 import math
 
@@ -10,11 +11,21 @@ import pytest
 
 import tuning
 import vbi_jax as vj
-from tuning import objectives, optimize, problem
+from tuning import loop, objectives, optimize, problem
 from tuning.tuner import prepare
+from vbi_jax import irregularity as ir
 
 SPEED = 300 / 3.6
 BOGIE, BRIDGE = vj.paper_bogie(), vj.paper_bridge()
+
+
+def limited(controller, force_limit, tau=0.0, period=None):
+    """``controller`` behind an actuator of that limit, lag and period."""
+    return dataclasses.replace(controller, actuator=vj.Actuator(force_limit, tau, period))
+
+
+def steps(n, **kw):
+    return tuning.Optimizer(max_steps=n, **kw)
 
 
 def central_fd(f, x, h):
@@ -29,7 +40,8 @@ def central_fd(f, x, h):
 
 def _terms_fn(controller, names, force_limit=None, duration=0.3):
     """θ (log gains) -> vector of the named terms (and force_excess) on a 0.3 s crossing."""
-    prep = prepare(BOGIE, BRIDGE, controller, speeds=SPEED, force_limit=force_limit or 1e6, duration=duration)
+    prep = prepare(BOGIE, BRIDGE, limited(controller, force_limit or 1e6), speeds=SPEED,
+                   run=vj.Run(duration=duration))
     space, data, structure = prep.space, prep.data, prep.structure
 
     def f(theta):
@@ -66,8 +78,8 @@ def test_force_excess_penalty_gradient_matches_central_differences():
 @pytest.mark.parametrize("reduction", ["mean", "softmax"])
 def test_reduced_log_cost_gradient_over_speeds_matches_central_differences(reduction):
     # SMC with a tanh boundary: all three of α, k, φ, over two speeds (one vmapped group).
-    prep = prepare(BOGIE, BRIDGE, vj.paper_smc(boundary="tanh", phi=0.02), speeds=[250 / 3.6, SPEED],
-                   force_limit=1e6, duration=0.25, reduction=reduction, penalty=0.5)
+    prep = prepare(BOGIE, BRIDGE, limited(vj.paper_smc(boundary="tanh", phi=0.02), 1e6), speeds=[250 / 3.6, SPEED],
+                   run=vj.Run(duration=0.25), objective=tuning.parse("rms_body_acc", reduction=reduction, penalty=0.5))
     assert prep.structure.batched == (True,)
 
     def f(theta):
@@ -90,7 +102,7 @@ def rms_acc(traj):
 
 def test_tuned_pid_beats_paper_gains_at_their_own_peak_force(paper_pid_run):
     limit = float(jnp.abs(paper_pid_run.force).max())  # the paper's gains, measured here: ~343 N
-    result = tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=limit)
+    result = tuning.tune(BOGIE, BRIDGE, limited(vj.paper_pid(), limit), speeds=SPEED)
     tuned = vj.simulate(BOGIE, BRIDGE, result.controller, speed=SPEED)
     paper, after = rms_acc(paper_pid_run), rms_acc(tuned)
     print(f"limit {limit:.1f} N: RMS body acceleration {paper:.5f} -> {after:.5f} m/s² "
@@ -115,18 +127,19 @@ def test_tuned_pid_beats_paper_gains_at_their_own_peak_force(paper_pid_run):
 
 
 def test_step_compiles_once_across_iterations_and_force_limits():
-    kw = dict(speeds=SPEED, duration=0.2, rtol=0.0)
-    tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), force_limit=500.0, max_steps=2, **kw)
-    before = optimize._step._cache_size()
-    r = tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), force_limit=800.0, max_steps=4, **kw)
+    kw = dict(speeds=SPEED, run=vj.Run(duration=0.2))
+    tuning.tune(BOGIE, BRIDGE, limited(vj.paper_pid(), 500.0), optimizer=steps(2, rtol=0.0), **kw)
+    before = optimize.compiled_step._cache_size()
+    r = tuning.tune(BOGIE, BRIDGE, limited(vj.paper_pid(), 800.0), optimizer=steps(4, rtol=0.0), **kw)
     assert len(r.history["cost"]) >= 3
-    assert optimize._step._cache_size() == before
+    assert optimize.compiled_step._cache_size() == before
 
 
 def test_robust_tuning_lowers_the_mean_cost_over_the_speed_set():
     speeds = np.array([150.0, 250.0, 350.0]) / 3.6
-    single = tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=306.0, window="crossing")
-    robust = tuning.tune(BOGIE, BRIDGE, single.controller, speeds=speeds, force_limit=306.0, window="crossing")
+    run = vj.Run(window="crossing")
+    single = tuning.tune(BOGIE, BRIDGE, limited(vj.paper_pid(), 306.0), speeds=SPEED, run=run)
+    robust = tuning.tune(BOGIE, BRIDGE, single.controller, speeds=speeds, run=run)
     before, after = robust.metrics["before"]["cost"], robust.metrics["after"]["cost"]
     per_speed = [(round(a["speed_kmh"]), a["objective"], b["objective"])
                  for a, b in zip(robust.metrics["before"]["entries"], robust.metrics["after"]["entries"])]
@@ -140,43 +153,44 @@ def test_destabilising_start_ends_finite():
     # Kd = 1e9 N·s/m sampled every 0.1 ms: the discrete loop gain per step is ~60, the rollout
     # overflows.  The start is backed off, the run ends with finite gains and cost.
     start = vj.PID(11989.0, 42264.0, 1e9)
-    raw = vj.simulate(BOGIE, BRIDGE, start, speed=SPEED, duration=0.3)
+    raw = vj.simulate(BOGIE, BRIDGE, start, speed=SPEED, run=vj.Run(duration=0.3))
     assert not np.isfinite(np.asarray(raw.body_acc)).all()
-    r = tuning.tune(BOGIE, BRIDGE, start, speeds=SPEED, force_limit=math.inf, duration=0.3, max_steps=8)
+    r = tuning.tune(BOGIE, BRIDGE, limited(start, math.inf), speeds=SPEED, run=vj.Run(duration=0.3),
+                    optimizer=steps(8))
     assert r.backoffs > 0
     assert all(np.isfinite(v) for v in r.gains().values())
     assert np.isfinite(r.metrics["after"]["cost"]) and np.isfinite(r.history["cost"]).all()
-    assert r.controller.force_limit is None
+    assert r.controller.actuator.force_limit == math.inf and r.settings.to_json()["force_limit_N"] is None
 
 
 def test_adam_rejects_non_finite_steps_and_shrinks():
     # A learning rate of 20 (a factor e²⁰ per step in the gains) drives the loop unstable: such
     # steps are rejected, the step multiplier halves, the result stays finite.
-    r = tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=math.inf, duration=0.2,
-                    optimizer="adam", learning_rate=20.0, max_steps=6, rtol=0.0)
+    r = tuning.tune(BOGIE, BRIDGE, limited(vj.paper_pid(), math.inf), speeds=SPEED, run=vj.Run(duration=0.2),
+                    optimizer=tuning.Optimizer("adam", max_steps=6, rtol=0.0, learning_rate=20.0))
     assert not r.history["accepted"].all()
     assert np.isfinite(r.history["cost"]).all()
     assert r.metrics["after"]["cost"] <= r.metrics["before"]["cost"]
 
 
 def test_adam_lowers_the_cost():
-    r = tuning.tune(BOGIE, BRIDGE, vj.Skyhook(c_sky=5000.0), speeds=SPEED, force_limit=500.0, duration=0.4,
-                    optimizer="adam", max_steps=15, rtol=0.0)
+    r = tuning.tune(BOGIE, BRIDGE, limited(vj.Skyhook(c_sky=5000.0), 500.0), speeds=SPEED, run=vj.Run(duration=0.4),
+                    optimizer=tuning.Optimizer("adam", max_steps=15, rtol=0.0))
     assert r.metrics["after"]["cost"] < 0.9 * r.metrics["before"]["cost"]
 
 
 def test_bounds_and_per_actuator_gains():
-    r = tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=306.0, duration=0.4,
-                    gains=("kd",), bounds={"kd": (1e4, 2.5e4)}, per_actuator=True, max_steps=10)
+    r = tuning.tune(BOGIE, BRIDGE, limited(vj.paper_pid(), 306.0), speeds=SPEED, run=vj.Run(duration=0.4),
+                    gains=tuning.Gains(("kd",), {"kd": (1e4, 2.5e4)}, per_actuator=True), optimizer=steps(10))
     kd = np.asarray(r.controller.kd)
     assert kd.shape == (2,) and np.all(kd > 1e4) and np.all(kd < 2.5e4)
     assert float(r.controller.kp) == 11989.0  # not tuned, unchanged
 
 
 def test_pareto_front_respects_each_limit_and_trades_force_for_comfort():
-    kw = dict(speeds=SPEED, duration=0.4, max_steps=6)
+    kw = dict(speeds=SPEED, run=vj.Run(duration=0.4), optimizer=steps(6))
     seq = tuning.pareto(BOGIE, BRIDGE, vj.paper_pid(), force_limits=[100.0, 400.0], **kw)
-    assert np.all(seq.peak_force <= seq.force_limits * (1 + 1e-12))
+    assert np.all(seq.max_force <= seq.force_limits * (1 + 1e-12))
     assert seq.rms_body_acc[1] < seq.rms_body_acc[0]
     vec = tuning.pareto(BOGIE, BRIDGE, vj.paper_pid(), force_limits=[100.0, 400.0], vectorize=True, **kw)
     np.testing.assert_allclose(vec.rms_body_acc, seq.rms_body_acc, rtol=1e-3)
@@ -193,56 +207,74 @@ def test_scenario_grid_perturbs_mass_and_stiffness():
 def test_objective_parsing():
     obj = tuning.parse("rms_body_acc + 1e-5*rms_force")
     assert obj.terms == (("rms_body_acc", 1.0), ("rms_force", 1e-5))
-    assert tuning.parse("peak_force").units == "N"
+    assert tuning.parse("max_force").units == "N"
+    assert tuning.parse("sperling_wz").units == "-"
+    with pytest.raises(ValueError, match="peak_force"):
+        tuning.parse("peak_force")  # the metric's one name is max_force
 
 
 @pytest.mark.parametrize("kwargs, match", [
     (dict(controller=vj.Passive()), "controller"),
     (dict(objective="comfort"), "objective term 'comfort'"),
     (dict(objective="rms_body_acc+x*rms_force"), "weight"),
-    (dict(force_limit=0.0), "force_limit"),
-    (dict(force_limit=-5.0), "force_limit"),
-    (dict(force_limit=None), "force_limit is required"),
-    (dict(tau=-1e-3), "tau"),
+    (dict(objective="force_excess"), "objective term 'force_excess'"),
+    (dict(controller=limited(vj.paper_pid(), None)), "force_limit is required"),
     (dict(speeds=[]), "speeds must not be empty"),
     (dict(speeds=[80.0, 0.0]), "speeds"),
     (dict(speeds=-3.0), "speeds"),
-    (dict(max_steps=0), "max_steps"),
-    (dict(optimizer="sgd"), "optimizer"),
-    (dict(reduction="median"), "reduction"),
-    (dict(window="after"), "window"),
-    (dict(window=(0.5, 0.2)), "window"),
-    (dict(gains=("kx",)), "kx"),
-    (dict(bounds={"kp": (1e5, 1e6)}), "strictly inside"),
-    (dict(period=1.5e-4), "period"),
-    (dict(dt=0.1), "dt"),
-    (dict(dt=-1e-4), "dt"),
-    (dict(temperature=0.0), "temperature"),
-    (dict(groups=0), "groups"),
+    (dict(optimizer=steps(0)), "max_steps"),
+    (dict(optimizer=tuning.Optimizer("sgd")), "Optimizer.method"),
+    (dict(optimizer=tuning.Optimizer(gradient="sideways")), "Optimizer.gradient"),
+    (dict(optimizer="lbfgs"), "optimizer must be a tuning.Optimizer"),
+    (dict(objective=tuning.Objective((("rms_body_acc", 1.0),), reduction="median")), "reduction"),
+    (dict(objective=tuning.Objective((("rms_body_acc", 1.0),), reduction="softmax", temperature=0.0)),
+     "temperature"),
+    (dict(objective=tuning.Objective((("rms_body_acc", 1.0),), penalty=-1.0)), "penalty"),
+    (dict(gains=tuning.Gains(("kx",))), "kx"),
+    (dict(gains=tuning.Gains(bounds={"kp": (1e5, 1e6)})), "strictly inside"),
+    (dict(gains=("kp",)), "gains must be a tuning.Gains"),
+    (dict(controller=limited(vj.paper_pid(), 500.0, period=1.5e-4)), "period"),
+    (dict(run=vj.Run(dt=0.1)), "dt"),
+    (dict(run="not a run"), "run must be a vbi_jax.Run"),
     (dict(tracks="german"), "tracks must be None"),
     (dict(tracks=[]), "tracks must be None"),
-    (dict(approach=-5.0), "approach"),
+    (dict(checkpoint="file.npz"), "checkpoint must be a tuning.Checkpoint"),
+    (dict(checkpoint=tuning.Checkpoint("x.npz", every=0)), "Checkpoint.every"),
 ])
 def test_bad_input_is_refused_before_compiling(monkeypatch, kwargs, match):
     def boom(*a, **k):
         raise AssertionError("reached the optimiser")
-    monkeypatch.setattr(optimize, "run", boom)
-    args = dict(controller=vj.paper_pid(), speeds=SPEED, force_limit=500.0)
+    monkeypatch.setattr(loop, "run", boom)
+    args = dict(controller=limited(vj.paper_pid(), 500.0), speeds=SPEED)
     args.update(kwargs)
     controller = args.pop("controller")
     with pytest.raises(ValueError, match=match):
         tuning.tune(BOGIE, BRIDGE, controller, **args)
 
 
+@pytest.mark.parametrize("make, match", [
+    (lambda: vj.Actuator(force_limit=0.0), "Actuator.force_limit"),
+    (lambda: vj.Actuator(force_limit=-5.0), "Actuator.force_limit"),
+    (lambda: vj.Actuator(tau=-1e-3), "Actuator.tau"),
+    (lambda: vj.Run(window="after"), "Run.window"),
+    (lambda: vj.Run(window=(0.5, 0.2)), "Run.window"),
+    (lambda: vj.Run(dt=-1e-4), "Run.dt"),
+    (lambda: vj.Run(approach=-5.0), "Run.approach"),
+])
+def test_bad_options_are_refused_on_construction(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
 def test_zero_gain_cannot_be_tuned_in_log_space():
     with pytest.raises(ValueError, match="must be > 0"):
-        tuning.tune(BOGIE, BRIDGE, vj.PID(1e4, 0.0, 2e4), speeds=SPEED, force_limit=500.0)
+        tuning.tune(BOGIE, BRIDGE, vj.PID(1e4, 0.0, 2e4, vj.Actuator(500.0)), speeds=SPEED)
 
 
 def test_tuning_over_parameter_samples():
     grid = tuning.scenario_grid(BOGIE, BRIDGE, body_mass=0.1, stiffness=0.1)
-    r = tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=306.0, duration=0.2, max_steps=2,
-                    scenarios=grid, reduction="softmax")
+    r = tuning.tune(BOGIE, BRIDGE, limited(vj.paper_pid(), 306.0), speeds=SPEED, run=vj.Run(duration=0.2),
+                    optimizer=steps(2), scenarios=grid, objective=tuning.parse("rms_body_acc", reduction="softmax"))
     entries = r.metrics["after"]["entries"]
     assert sorted(e["scenario"] for e in entries) == [0, 1, 2, 3, 4]
     # The heavier body moves less under the same bridge input: the samples are really different.
@@ -255,10 +287,11 @@ def test_tuning_over_parameter_samples():
 def test_a_window_past_the_record_keeps_the_simulators_record_length():
     # A (t0, t1) window with no duration runs the rollout to t1 (causality), but never past the
     # record vj.simulate would run; the crossing window stops when the last axle leaves.
-    sim_steps = vj.simulate(BOGIE, BRIDGE, speed=SPEED, dt=4e-4).t.shape[0]
-    long = prepare(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=500.0, dt=4e-4, window=(0.1, 50.0))
+    sim_steps = vj.simulate(BOGIE, BRIDGE, speed=SPEED, run=vj.Run(dt=4e-4)).t.shape[0]
+    pid = limited(vj.paper_pid(), 500.0)
+    long = prepare(BOGIE, BRIDGE, pid, speeds=SPEED, run=vj.Run(dt=4e-4, window=(0.1, 50.0)))
     assert [e.n_steps for e in long.order] == [sim_steps]
-    crossing = prepare(BOGIE, BRIDGE, vj.paper_pid(), speeds=SPEED, force_limit=500.0, dt=4e-4, window="crossing")
+    crossing = prepare(BOGIE, BRIDGE, pid, speeds=SPEED, run=vj.Run(dt=4e-4, window="crossing"))
     exit_time = (float(BRIDGE.L) + float(BOGIE.spread)) / SPEED
     assert crossing.order[0].n_steps < sim_steps
     assert (crossing.order[0].n_steps - 1) * 4e-4 >= exit_time
@@ -267,22 +300,21 @@ def test_a_window_past_the_record_keeps_the_simulators_record_length():
 def test_tuning_on_rough_track_averages_over_fixed_samples():
     # Each (speed, sample) is one entry: the cost is the mean over the samples (common random numbers, so
     # the cost is deterministic); the crossing window starts after the approach.
-    from vbi_jax import irregularity as ir
-
     tracks = [ir.sample("german", level="low", seed=s) for s in (11, 12)]
-    kw = dict(speeds=SPEED, force_limit=1000.0, tau=5e-3, dt=4e-4, tracks=tracks, approach=40.0, window="crossing",
-              objective="rms_body_acc_wk")
-    prep = prepare(BOGIE, BRIDGE, vj.paper_pid(), **kw)
+    run = vj.Run(dt=4e-4, approach=40.0, window="crossing")
+    kw = dict(speeds=SPEED, run=run, tracks=tracks, objective="rms_body_acc_wk")
+    pid = limited(vj.paper_pid(), 1000.0, tau=5e-3)
+    prep = prepare(BOGIE, BRIDGE, pid, **kw)
     assert [e.track_index for e in prep.order] == [0, 1]
     assert prep.order[0].window[0] == pytest.approx(40.0 / SPEED)
-    r = tuning.tune(BOGIE, BRIDGE, vj.paper_pid(), max_steps=2, **kw)
+    r = tuning.tune(BOGIE, BRIDGE, pid, optimizer=steps(2), **kw)
     entries = r.metrics["after"]["entries"]
     assert [e["track"] for e in entries] == [0, 1]
     assert entries[0]["objective"] != pytest.approx(entries[1]["objective"], rel=1e-3)
     assert r.metrics["after"]["cost"] < r.metrics["before"]["cost"]
-    assert r.settings["n_tracks"] == 2 and r.settings["approach_m"] == 40.0
+    assert r.settings.n_tracks == 2 and r.settings.to_json()["approach_m"] == 40.0
     # the per-entry objective is the simulator's own number on that sample
-    tr = vj.simulate(BOGIE, BRIDGE, r.start, speed=SPEED, dt=4e-4, track=tracks[1], approach=40.0)
+    tr = vj.simulate(BOGIE, BRIDGE, r.start, speed=SPEED, run=vj.Run(dt=4e-4, approach=40.0), track=tracks[1])
     w = prep.order[1].window
     assert r.metrics["before"]["entries"][1]["objective"] == pytest.approx(
-        float(vj.comfort.weighted_rms(tr, "Wk", w)), rel=1e-6)
+        float(vj.metrics.weighted_rms(tr, "Wk", w)), rel=1e-6)

@@ -2,6 +2,7 @@
 
 import importlib
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -64,7 +65,7 @@ def no_compile(monkeypatch):
     """Fail the test if the jitted rollout is reached."""
     def boom(*args, **kwargs):
         raise AssertionError("compiled before validating")
-    monkeypatch.setattr(simulate_module, "_rollout", boom)
+    monkeypatch.setattr(simulate_module, "rollout", boom)
 
 
 BAD_RUNS = [
@@ -78,10 +79,11 @@ BAD_RUNS = [
 
 @pytest.mark.parametrize("kwargs, name", BAD_RUNS)
 def test_bad_simulate_arguments(kwargs, name, no_compile):
-    args = dict(speed=80.0, dt=1e-4, n_modes=4)
-    args.update(kwargs)
-    with pytest.raises(ValueError, match=name):
-        vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), **args)
+    run = dict(dt=1e-4, n_modes=4)
+    run.update(kwargs)
+    speed = run.pop("speed", 80.0)
+    with pytest.raises(ValueError, match=name):  # refused by Run (its own fields) or by simulate (the model's)
+        vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speed=speed, run=vj.Run(**run))
 
 
 def test_wrong_types_are_refused(no_compile):
@@ -96,19 +98,19 @@ def test_wrong_types_are_refused(no_compile):
 def test_more_bad_shapes_and_windows():
     with pytest.raises(ValueError, match="Vehicle.body_mass must be a scalar"):
         bogie(body_mass=np.array([3040.0]))
-    with pytest.raises(ValueError, match="PID.tau must be a scalar"):
-        vj.paper_pid(tau=np.array([0.01, 0.02]))
-    with pytest.raises(ValueError, match="window"):
-        vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), [80.0], window=(1.0, 0.5))
-    with pytest.raises(ValueError, match="window"):
-        vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), [80.0], window=np.array([0.0, np.nan]))
+    with pytest.raises(ValueError, match="Actuator.tau must be one time constant"):
+        vj.paper_pid(actuator=vj.Actuator(tau=np.array([0.01, 0.02])))
+    with pytest.raises(ValueError, match="Run.window"):
+        vj.Run(window=(1.0, 0.5))
+    with pytest.raises(ValueError, match="Run.window"):
+        vj.Run(window=np.array([0.0, np.nan]))
+    with pytest.raises(ValueError, match="Run.dt must be a number"):
+        vj.Run(dt="1e-4")
 
 
 def test_mixed_float_dtypes_are_promoted():
-    import jax.numpy as jnp
-
     bridge = vj.Bridge(L=jnp.float32(60.0), E=2.07e11, I=0.174, mu=2e4, c=1750.0)
-    tr = vj.simulate(vj.paper_bogie(), bridge, speed=80.0, duration=0.05)
-    ref = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), speed=80.0, duration=0.05)
+    tr = vj.simulate(vj.paper_bogie(), bridge, speed=80.0, run=vj.Run(duration=0.05))
+    ref = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), speed=80.0, run=vj.Run(duration=0.05))
     assert tr.midspan.dtype == jnp.float64
     np.testing.assert_allclose(tr.midspan, ref.midspan, rtol=1e-12, atol=1e-16)

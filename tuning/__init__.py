@@ -1,19 +1,24 @@
 """tuning: automatic gain optimisation for vbi-jax controllers, by gradients through the rollout.
 
-``tune(vehicle, bridge, controller, speeds=..., force_limit=...)`` returns a
-:class:`TuneResult` whose ``.controller`` is ready for ``vbi_jax.simulate``;
-``pareto`` traces the comfort-versus-force front over a range of force limits.
-Objectives live in :mod:`tuning.objectives`, the gain coordinates in :mod:`tuning.gains`,
-the problem (entries, groups, cost) in :mod:`tuning.problem` and the optax loop in
-:mod:`tuning.optimize`.
+``tune(vehicle, bridge, controller, speeds=...)`` returns a :class:`TuneResult` whose
+``.controller`` (with its actuator) is ready for ``vbi_jax.simulate``; ``pareto`` traces the
+comfort-versus-force front over a range of force limits.  The option objects: :class:`Gains` (which
+gains, bounds, per actuator), :class:`Optimizer`, :class:`Checkpoint` and the objective
+(:class:`Objective`, or a string such as ``"rms_body_acc+1e-5*rms_force"``); the crossings are a
+:class:`vbi_jax.Run`.  Objectives in :mod:`tuning.objectives`, the gain coordinates in
+:mod:`tuning.gains`, the problem (entries, groups, cost) in :mod:`tuning.problem`, the optax step in
+:mod:`tuning.optimize` and its host loop in :mod:`tuning.loop`.
 """
 
 from . import objectives
-from .gains import GainSpace, default_gains, gain_space
+from .checkpoint import Checkpoint
+from .gains import Gains, GainSpace, default_gains, gain_space
 from .objectives import Objective, parse, weighted
+from .optimize import Optimizer
 from .pareto import ParetoResult, pareto
 from .problem import scenario_grid
-from .tuner import TuneResult, actuator_bandwidth, tune
+from .tuner import Settings, TuneResult, tune
 
-__all__ = ["tune", "TuneResult", "pareto", "ParetoResult", "actuator_bandwidth", "objectives", "Objective", "parse", "weighted",
-           "GainSpace", "gain_space", "default_gains", "scenario_grid"]
+__all__ = ["tune", "TuneResult", "Settings", "pareto", "ParetoResult", "Gains", "Optimizer", "Checkpoint",
+           "objectives", "Objective", "parse", "weighted", "GainSpace", "gain_space", "default_gains",
+           "scenario_grid"]

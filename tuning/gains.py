@@ -35,6 +35,16 @@ UNITS = {"kp": "N/m", "ki": "N/(m·s)", "kd": "N·s/m", "alpha": "1/s", "k": "N"
 NAMES = {"pid": vj.PID, "smc": vj.SMC, "skyhook": vj.Skyhook}
 
 
+class Gains(NamedTuple):
+    """Which gains are tuned: ``names`` (default :func:`default_gains`; the others stay fixed),
+    ``bounds`` ``{name: (lo, hi)}`` with ``0 < lo < hi`` (the start strictly inside), and
+    ``per_actuator``: one gain per actuator instead of one shared by all."""
+
+    names: tuple | None = None
+    bounds: dict | None = None
+    per_actuator: bool = False
+
+
 def default_gains(controller) -> tuple[str, ...]:
     """The gains tuned by default: all of them (SMC's ``phi`` only with a ``sat``/``tanh`` boundary,
     since ``sign`` switching does not use it)."""
@@ -89,13 +99,12 @@ class GainSpace(NamedTuple):
         return np.concatenate(parts)
 
 
-def gain_space(controller, n_axles: int, gains=None, bounds=None, per_actuator: bool = False) -> GainSpace:
-    """Validate the tuning choices for ``controller`` and build its :class:`GainSpace`.
-
-    ``gains``: names to tune (default :func:`default_gains`); the others stay fixed.
-    ``bounds``: ``{name: (lo, hi)}`` with ``0 < lo < hi`` (the start must lie strictly inside).
-    ``per_actuator``: one gain per actuator instead of one shared by all.
-    """
+def gain_space(controller, n_axles: int, choice: Gains = Gains()) -> GainSpace:
+    """Validate the tuning choices (a :class:`Gains`) for ``controller`` on ``n_axles`` actuators and
+    build its :class:`GainSpace`."""
+    gains, bounds, per_actuator = choice.names, choice.bounds, choice.per_actuator
+    if not isinstance(per_actuator, bool):
+        raise ValueError(f"Gains.per_actuator must be True or False, got {per_actuator!r}")
     kind = type(controller)
     if kind not in TUNABLE:
         raise ValueError(f"controller must be a PID, SMC or Skyhook to be tuned, got {kind.__name__} "

@@ -4,32 +4,57 @@
 >>> traj = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.Passive(), speed=300 / 3.6)
 >>> round(float(abs(traj.midspan).max()) * 1e3, 1)  # mm
 11.2
+
+The public API, by group (presets after the types they build):
 """
 
+# What is simulated: vehicles, trains, bridges
+from .params import Bridge, Vehicle, half_car, moving_force, sprung_mass
+from .car import Car
+from .train import Train, force_train, train
 from .bridge import (CriticalSpeeds, ModalProperties, ModeShapes, critical_speeds, deflection, modal_properties,
                      mode_shapes, natural_frequencies)
-from .controllers import (PID, SMC, ControlContext, Passive, Skyhook, actuator_settings, paper_pid, paper_smc,
-                          switching)
+# What is commanded: controllers and the actuator behind them
+from .actuator import Actuator
+from .controllers import PID, SMC, ControlContext, Passive, Skyhook, switching
 from .coupled import Kinematics
-from .metrics import peak, rms, summary
-from .params import (Bridge, Vehicle, biggs_bridge, biggs_vehicle, half_car, moving_force, paper_bogie,
-                     paper_bridge, sprung_mass)
-from .car import (ZENG2014_CAR_LENGTH, ZENG2014_SOURCE, Car, zeng2014_bridge, zeng2014_motor_car,
-                  zeng2014_trailer_car)
-from .train import CRH2_FORMATION, Train, force_train, train, zeng2014_train
-from .simulate import STATUS, DivergedError, Trajectory, default_duration, simulate
+# How a crossing runs: the options, the plan, the one time loop and its reducers
+from .plan import Run, crossing_window, default_duration, plan
+from .rollout import Crossing, Executor, rollout
+from .reduce import Both, History
+from .metrics import METRICS, Metrics, peak, rms, summary
+# The entry points and what they return
+from .simulate import simulate
 from .sweep import Batch, SweepResult, batch, sweep
+from .trajectory import STATUS, DivergedError, Trajectory
 
-from . import comfort, irregularity, montecarlo  # noqa: E402  (submodules: ride comfort, track profiles, Monte Carlo)
+# Presets: the paper's case, its verification case, and published cars and trains
+from .params import biggs_bridge, biggs_vehicle, paper_bogie, paper_bridge
+from .controllers import paper_pid, paper_smc
+from .car import ZENG2014_CAR_LENGTH, ZENG2014_SOURCE, zeng2014_bridge, zeng2014_motor_car, zeng2014_trailer_car
+from .train import CRH2_FORMATION, zeng2014_train
 
-__version__ = "0.1.0"
+# Submodules: ride comfort, track profiles, Monte Carlo, forward-mode derivatives
+from . import comfort, derivatives, irregularity, montecarlo
+from .version import __version__
 
 __all__ = [
-    "Bridge", "Vehicle", "moving_force", "sprung_mass", "half_car", "paper_bogie", "paper_bridge",
-    "biggs_vehicle", "biggs_bridge", "Car", "Train", "train", "force_train", "zeng2014_train", "CRH2_FORMATION", "zeng2014_trailer_car",
-    "zeng2014_motor_car", "zeng2014_bridge", "ZENG2014_CAR_LENGTH", "ZENG2014_SOURCE", "natural_frequencies", "critical_speeds", "CriticalSpeeds", "mode_shapes",
-    "ModeShapes", "modal_properties", "ModalProperties", "deflection", "Passive", "PID", "SMC", "Skyhook",
-    "ControlContext", "paper_pid", "paper_smc", "Kinematics", "actuator_settings", "switching", "simulate", "Trajectory", "default_duration",
-    "DivergedError", "STATUS",
-    "peak", "rms", "summary", "sweep", "SweepResult", "Batch", "batch", "comfort", "irregularity", "montecarlo",
+    # what is simulated
+    "Bridge", "Vehicle", "Car", "Train", "moving_force", "sprung_mass", "half_car", "train", "force_train",
+    "natural_frequencies", "critical_speeds", "CriticalSpeeds", "mode_shapes", "ModeShapes", "modal_properties",
+    "ModalProperties", "deflection",
+    # what is commanded
+    "Actuator", "Passive", "PID", "SMC", "Skyhook", "ControlContext", "Kinematics", "switching",
+    # how a crossing runs
+    "Run", "plan", "Crossing", "Executor", "rollout", "History", "Both", "Metrics", "METRICS",
+    "default_duration", "crossing_window",
+    # entry points and results
+    "simulate", "Trajectory", "STATUS", "DivergedError", "sweep", "SweepResult", "Batch", "batch", "summary",
+    "peak", "rms",
+    # presets
+    "paper_bogie", "paper_bridge", "paper_pid", "paper_smc", "biggs_vehicle", "biggs_bridge", "zeng2014_trailer_car",
+    "zeng2014_motor_car", "zeng2014_bridge", "zeng2014_train", "ZENG2014_CAR_LENGTH", "ZENG2014_SOURCE",
+    "CRH2_FORMATION",
+    # submodules
+    "comfort", "irregularity", "montecarlo", "derivatives", "__version__",
 ]

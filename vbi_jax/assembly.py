@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._pytree import pytree_dataclass, static_field
+from .pytree import pytree_dataclass, static_field
 
 ACTUATIONS = ("primary", "secondary")
 
@@ -134,11 +134,6 @@ def brmatvec(A, y):
     return jnp.einsum("vrc,vr->vc", A, y)
 
 
-def blocks(asm: Assembly, flat, per_block: int):
-    """(V·p,) → (V, p)."""
-    return jnp.reshape(flat, (asm.n_vehicles, per_block))
-
-
 def _quad(M, w):
     """``Mᵀ diag(w) M`` per block: ``M`` (V, j, nb), ``w`` (V, j) → (V, nb, nb)."""
     return jnp.einsum("vjr,vj,vjs->vrs", M, w, M)
@@ -183,7 +178,7 @@ def forces(asm: Assembly, R, Rd, b, bd, z, zd, u):
     return F, susp, wheel_u
 
 
-def input_matrix(asm: Assembly):
+def input_blocks(asm: Assembly):
     """``B`` (V, nu, nu): ``ÿ = f_y + B u`` for the measured points ``y`` (:meth:`Assembly.sensor_map`)."""
     P, A = asm.sensor_map(), asm.actuator_map()
     return jnp.einsum("vir,vr,vjr->vij", P, 1.0 / asm.mass, A)
@@ -195,7 +190,7 @@ def _mass_normalised(M, m):
     return np.asarray(M, dtype=float) * scale[:, :, None] * scale[:, None, :]
 
 
-def natural_frequencies(asm: Assembly) -> np.ndarray:
+def rigid_track_frequencies(asm: Assembly) -> np.ndarray:
     """Undamped natural frequencies [Hz] of every block on rigid track (wheels fixed), (V, nb), ascending."""
     K, _ = stiffness_matrices(asm)
     return np.sqrt(np.clip(np.linalg.eigvalsh(_mass_normalised(K, asm.mass)), 0.0, None)) / (2 * np.pi)
@@ -205,12 +200,12 @@ def natural_frequencies(asm: Assembly) -> np.ndarray:
 def _rigid_track_matrices(vehicle):
     asm = vehicle.assemble(statics=False)
     K, C = stiffness_matrices(asm)
-    return asm.mass, K, C, input_matrix(asm)
+    return asm.mass, K, C, input_blocks(asm)
 
 
 def rigid_track_matrices(vehicle):
     """``(M (V, nb), K, C (V, nb, nb), B (V, nu, nu))`` of a concrete vehicle as numpy arrays: its
-    masses, stiffness and damping on rigid track and its actuators' input matrix (:func:`input_matrix`).
+    masses, stiffness and damping on rigid track and its actuators' input matrix (:func:`input_blocks`).
     Compiled once per vehicle structure: validation calls it on every run, so it must cost microseconds."""
     with jax.ensure_compile_time_eval():
         return tuple(np.asarray(a, dtype=float) for a in _rigid_track_matrices(vehicle))
@@ -224,11 +219,6 @@ def fastest_rate(vehicle) -> float:
         return 0.0
     stiff, damped = (float(np.max(np.linalg.eigvalsh(_mass_normalised(M, m)))) for M in (K, C))
     return max(float(np.sqrt(max(stiff, 0.0))), damped)
-
-
-def spread(asm: Assembly):
-    """Distance from the front axle to the last [m]."""
-    return -jnp.min(jnp.asarray(asm.lead))
 
 
 def make_block(*, mass, weight, axle_map, k, c, wheel_mass, axle_loads, lead, sec_map, sec_upper, ks, cs, gravity,

@@ -22,8 +22,8 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from ._pytree import pytree_dataclass, static_field
-from ._validate import check_choice, check_nonnegative, check_positive, is_concrete
+from .pytree import pytree_dataclass, static_field
+from .validate import check_choice, check_nonnegative, check_positive, is_concrete
 from .assembly import ACTUATIONS, make_block
 from .params import STANDARD_GRAVITY, Bridge
 

@@ -31,14 +31,16 @@ within 6 % in ``Wz`` over 0.5–20 Hz.  Here it is one biquad and one first-orde
 (for a harmonic, ``√2 a_rms`` is its amplitude: the classic formula).  :data:`SPERLING_COMFORT` and
 :data:`SPERLING_RIDE_QUALITY` are its scales, :func:`sperling_label` reads them.
 
-Comfort scales: :func:`en12299_vertical` (EN 12299 mean comfort from the vertical term alone,
-``N = 6 a_ZP95^Wb`` over 5 s blocks) with :func:`en12299_class`; :func:`iso2631_reactions` (ISO 2631-1
-Annex C, the likely reactions to a weighted RMS in public transport).
+Comfort scales: :func:`en12299_class` (EN 12299 mean comfort; the index itself, from a trajectory,
+is :func:`vbi_jax.metrics.en12299_vertical`); :func:`iso2631_reactions` (ISO 2631-1 Annex C, the
+likely reactions to a weighted RMS in public transport).  Weighted RMS values of a trajectory are
+metrics (:mod:`vbi_jax.metrics`: ``rms_body_acc_wk``, ``sperling_wz``, …).
 
 :func:`gain` evaluates the analog weighting exactly.  :func:`weight` runs it as a cascade of
 digital biquads (bilinear transform, one ``lax.scan`` over the samples): pure, jit-able and
 differentiable with respect to the signal and the step, so a weighted RMS can be a tuning
-objective.  The bilinear transform compresses frequencies by ``tan(πf·dt)/(πf·dt)``: below 0.1 %
+objective; :func:`run_filters` runs several cascades over several signals in one scan, from a saved
+state, so a long signal can be filtered block by block (what the simulator's metrics do).  The bilinear transform compresses frequencies by ``tan(πf·dt)/(πf·dt)``: below 0.1 %
 up to 80 Hz at the simulator's dt = 1e-4 s, below 1.5 % at dt = 4e-4 s.
 """
 
@@ -50,8 +52,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-from .metrics import rms
 
 
 class Weighting(NamedTuple):
@@ -168,7 +168,7 @@ def digital_sections(name: str, dt):
     for b, a in analog_sections(name):
         rows = []
         first_order = b[0] == 0.0 and a[0] == 0.0
-        for p2, p1, p0 in (b, a):
+        for p2, p1, p0 in ((float(c) for c in b), (float(c) for c in a)):  # Python floats: weak types
             if first_order:  # s = k(1 − z⁻¹)/(1 + z⁻¹) on a first-order section: no pole at z = −1
                 rows.append(jnp.stack([p1 * k + p0, p0 - p1 * k, jnp.zeros_like(k)]))
             else:
@@ -177,11 +177,6 @@ def digital_sections(name: str, dt):
         bs.append(rows[0] / rows[1][0])
         as_.append(rows[1] / rows[1][0])
     return jnp.stack(bs), jnp.stack(as_)
-
-
-def filter_state(name: str, shape=(), dtype=jnp.float64):
-    """The rest state of weighting ``name``'s cascade, (n_sections, 2) + ``shape``."""
-    return jnp.zeros((len(analog_sections(name)), 2) + tuple(shape), dtype=dtype)
 
 
 def _cascade_step(sections, state, xn):
@@ -205,15 +200,21 @@ def run_sections(sections, values, state):
     return y, state
 
 
-def run_cascades(cascades, values, states):
-    """Several cascades over the same ``values`` (T,) in one pass: ``cascades`` and ``states`` are
-    tuples (one per weighting); returns ``(outputs (T, n_cascades), final states)``."""
-    def step(states, xn):
-        out = [_cascade_step(c, st, xn) for c, st in zip(cascades, states)]
-        return tuple(o[0] for o in out), jnp.stack([o[1] for o in out])
+def run_filters(jobs: dict, states: dict):
+    """Several cascades over several signals in one pass over the samples: ``jobs`` is
+    ``{key: (sections, values (T, ...))}`` (every ``values`` with the same T), ``states`` the cascades'
+    states by the same keys ((n_sections, 2, ...) each); returns ``(outputs {key: (T, ...)}, final
+    states)``.  No jobs: ``({}, states)``."""
+    if not jobs:
+        return {}, states
+    keys = sorted(jobs)
 
-    states, y = jax.lax.scan(step, tuple(states), values)
-    return y, states
+    def step(st, xs):
+        out = [_cascade_step(jobs[k][0], s, x) for k, s, x in zip(keys, st, xs)]
+        return tuple(o[0] for o in out), tuple(o[1] for o in out)
+
+    final, ys = jax.lax.scan(step, tuple(states[k] for k in keys), tuple(jobs[k][1] for k in keys))
+    return dict(zip(keys, ys)), dict(zip(keys, final))
 
 
 def weight(values, dt, name: str = "Wk"):
@@ -229,24 +230,10 @@ def weight(values, dt, name: str = "Wk"):
     return run_sections(sections, x, state0)[0]
 
 
-def weighted_rms(traj, name: str = "Wk", window=None, signal: str = "body_acc"):
-    """RMS of the trajectory's ``signal`` (default the body bounce acceleration [m/s²]) after
-    weighting ``name``, over ``window`` (``None``: the whole record; ``(t0, t1)`` [s])."""
-    t = traj.t
-    dt = t[1] - t[0]
-    return rms(weight(getattr(traj, signal), dt, name), t, window)
-
-
 def sperling_from_rms(rms_b):
     """Sperling's ``Wz`` from the RMS of the ``B``-weighted acceleration [m/s²]: ``(√2 · 100 · a)^0.3``
     (the formula is in cm/s²)."""
     return (2.0 * (100.0 * jnp.asarray(rms_b)) ** 2) ** 0.15
-
-
-def sperling(traj, window=None, signal: str = "body_acc"):
-    """Sperling's ride index ``Wz`` (dimensionless) of the trajectory's vertical ``signal`` [m/s²] over
-    ``window`` (``None``: the whole record; ``(t0, t1)`` [s]); differentiable."""
-    return sperling_from_rms(weighted_rms(traj, "Wz", window, signal))
 
 
 def _label(value, scale, below: str):
@@ -266,25 +253,6 @@ def sperling_label(wz, scale: str = "comfort") -> str:
     if scale == "quality":
         return _label(wz, SPERLING_RIDE_QUALITY, "better than very good")
     raise ValueError(f"scale must be 'comfort' or 'quality', got {scale!r}")
-
-
-def en12299_vertical(traj, window=None, block: float = 5.0, signal: str = "body_acc"):
-    """EN 12299 mean comfort from the vertical term alone, ``N_z = 6 · a_ZP95^Wb`` [-]: the 95th
-    percentile of the RMS values of the ``Wb``-weighted acceleration [m/s²] over consecutive ``block``
-    [s] blocks (5 s in the standard) within ``window``.  A window shorter than one block (a bridge
-    crossing) is one block: ``N_z = 6 × its Wb-RMS``.  The standard's full index adds the lateral and
-    longitudinal terms (``N_MV = 6 √(a_XP95² + a_YP95² + a_ZP95²)``), absent from a vertical model."""
-    if not (block > 0):
-        raise ValueError(f"block must be > 0 [s], got {block!r}")
-    t = jnp.asarray(traj.t)
-    dt = t[1] - t[0]
-    y = weight(getattr(traj, signal), dt, "Wb")
-    t0 = float(t[0]) if window is None else float(window[0])
-    t1 = float(t[-1]) if window is None else min(float(window[1]), float(t[-1]))
-    n_blocks = max(1, int((t1 - t0) // block))
-    length = min(block, t1 - t0)  # whole blocks; a window shorter than one block is one block
-    values = jnp.stack([rms(y, t, (t0 + i * length, t0 + (i + 1) * length)) for i in range(n_blocks)])
-    return 6.0 * jnp.percentile(values, 95.0)
 
 
 def en12299_class(n) -> str:

@@ -9,14 +9,10 @@ Each has two pure methods, in the spirit of optax's ``(init, update)``:
   forces (n_actuators,) [N] from the measured kinematics at the start of a
   control period.
 
-The actuator sitting behind every active controller is described by three
-fields every active controller has (see :class:`ActuatorSettings`):
-``force_limit`` (saturation |U| ≤ U_max [N]), ``tau`` (first-order lag [s]) and
-``period`` (the control period [s], a whole multiple of the time step; a static
-field, since it sets an integer step count, so it is a setting rather than a
-differentiable parameter).  The simulator applies them uniformly; a controller
-only reads ``force_limit`` for anti-windup.  Defaults reproduce the paper: no
-limit, no lag, period = dt.
+Every active controller carries the :class:`~vbi_jax.Actuator` behind it (its
+``actuator`` field: force limit, first-order lag, control period); the simulator
+applies it uniformly, and a controller only reads its force limit for anti-windup.
+The default actuator reproduces the paper: no limit, no lag, control at every step.
 """
 
 from __future__ import annotations
@@ -26,12 +22,14 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from ._pytree import pytree_dataclass, static_field
-from ._validate import check_choice, check_nonnegative, check_positive, is_concrete
-from .coupled import Kinematics
 from . import assembly as asm_ops
+from .actuator import Actuator, check_actuator
 from .car import Car
+from .coupled import Kinematics
 from .params import Vehicle
+from .pytree import pytree_dataclass, static_field
+from .train import Train
+from .validate import check_choice, check_nonnegative, check_positive, is_concrete
 
 
 class ControlContext(NamedTuple):
@@ -53,19 +51,6 @@ class ControlContext(NamedTuple):
     def assembly(self):
         """The plant's :class:`~vbi_jax.assembly.Assembly`."""
         return self.plant if self.plant is not None else self.vehicle.assemble(statics=False)
-
-
-def _check_actuator(name: str, force_limit, tau, period) -> None:
-    if force_limit is not None:
-        check_positive(f"{name}.force_limit", force_limit)
-    check_nonnegative(f"{name}.tau", tau)
-    if is_concrete(tau) and np.ndim(tau) != 0:
-        raise ValueError(f"{name}.tau must be a scalar time constant [s] (one lag for all actuators), "
-                         f"got shape {np.shape(tau)}")
-    if period is not None:
-        if isinstance(period, bool) or not isinstance(period, (int, float, np.floating, np.integer)):
-            raise ValueError(f"{name}.period must be a number of seconds or None, got {period!r}")
-        check_positive(f"{name}.period", period)
 
 
 def _per_actuator(name: str, value) -> None:
@@ -97,20 +82,18 @@ class PID:
     in the direction the error pushes (conditional-integration anti-windup).
 
     Gains [N/m, N/(m·s), N·s/m] are scalars (all actuators) or (n_actuators,).
-    Paper: ``kp = 11989, ki = 42264, kd = 20765``.
+    Paper: ``kp = 11989, ki = 42264, kd = 20765``.  ``actuator``: the :class:`~vbi_jax.Actuator`.
     """
 
     kp: Any
     ki: Any
     kd: Any
-    force_limit: Any = None
-    tau: Any = 0.0
-    period: float | None = static_field(default=None)
+    actuator: Actuator = Actuator()
 
     def __post_init__(self) -> None:
         for name in ("kp", "ki", "kd"):
             _per_actuator(f"PID.{name}", getattr(self, name))
-        _check_actuator("PID", self.force_limit, self.tau, self.period)
+        check_actuator("PID", self.actuator)
 
     def init(self, ctx: ControlContext):
         return jnp.zeros((ctx.n_actuators,), jnp.result_type(ctx.dt, float))
@@ -120,24 +103,24 @@ class PID:
         edot = -kin.point_vel
         u = self.kp * e + self.ki * integral + self.kd * edot
         grown = integral + e * ctx.dt
-        if self.force_limit is None:
+        limit = self.actuator.force_limit
+        if limit is None:
             return u, grown
-        winding = (jnp.abs(u) >= self.force_limit) & (e * u > 0)
+        winding = (jnp.abs(u) >= limit) & (e * u > 0)
         return u, jnp.where(winding, integral, grown)
 
 
 @pytree_dataclass
 class Skyhook:
-    """Skyhook damping: ``U_j = −c_sky·ḃ_j`` [c_sky in N·s/m, scalar or (n_actuators,)]."""
+    """Skyhook damping: ``U_j = −c_sky·ḃ_j`` [c_sky in N·s/m, scalar or (n_actuators,)], behind
+    ``actuator`` (:class:`~vbi_jax.Actuator`)."""
 
     c_sky: Any
-    force_limit: Any = None
-    tau: Any = 0.0
-    period: float | None = static_field(default=None)
+    actuator: Actuator = Actuator()
 
     def __post_init__(self) -> None:
         _per_actuator("Skyhook.c_sky", self.c_sky)
-        _check_actuator("Skyhook", self.force_limit, self.tau, self.period)
+        check_actuator("Skyhook", self.actuator)
 
     def init(self, ctx: ControlContext):
         return ()
@@ -176,7 +159,7 @@ def passive_point_acceleration(plant, kin: Kinematics):
 def input_matrix(vehicle):
     """``B`` (n_u, n_u): ``ÿ = f_y + B U`` for a vehicle (MODEL.md's B for the bogie); block diagonal,
     one block per vehicle of a train."""
-    blocks = asm_ops.input_matrix(vehicle.assemble(statics=False))
+    blocks = asm_ops.input_blocks(vehicle.assemble(statics=False))
     V, nu = blocks.shape[0], blocks.shape[1]
     eye = jnp.eye(V, dtype=blocks.dtype)
     return jnp.reshape(eye[:, None, :, None] * blocks[:, :, None, :], (V * nu, V * nu))
@@ -197,6 +180,7 @@ class SMC:
       phi: boundary-layer width [m/s], > 0 (ignored by ``sign``).
       model: the controller's vehicle model (``None``: the plant's own);
         a different one studies robustness to model error.
+      actuator: the :class:`~vbi_jax.Actuator`.
       boundary: static; ``"sign"`` (the paper), ``"sat"`` or ``"tanh"``.
     """
 
@@ -204,9 +188,7 @@ class SMC:
     k: Any
     phi: Any = 1e-3
     model: Vehicle | None = None
-    force_limit: Any = None
-    tau: Any = 0.0
-    period: float | None = static_field(default=None)
+    actuator: Actuator = Actuator()
     boundary: str = static_field(default="sign")
 
     def __post_init__(self) -> None:
@@ -214,8 +196,8 @@ class SMC:
         check_positive("SMC.alpha", self.alpha)
         _per_actuator("SMC.k", self.k)
         check_positive("SMC.phi", self.phi)
-        _check_actuator("SMC", self.force_limit, self.tau, self.period)
-        if self.model is not None and not isinstance(self.model, _vehicle_types()):
+        check_actuator("SMC", self.actuator)
+        if self.model is not None and not isinstance(self.model, (Vehicle, Car, Train)):
             raise ValueError(f"SMC.model must be a Vehicle, Car, Train or None, got {type(self.model).__name__}")
 
     def init(self, ctx: ControlContext):
@@ -231,29 +213,9 @@ class SMC:
         f_y = passive_point_acceleration(plant, kin)
         V, nu = plant.n_vehicles, plant.actuators_per_block
         rhs = jnp.reshape(-self.alpha * kin.point_vel - f_y, (V, nu, 1))
-        u_eq = jnp.ravel(jnp.linalg.solve(asm_ops.input_matrix(plant), rhs))
+        u_eq = jnp.ravel(jnp.linalg.solve(asm_ops.input_blocks(plant), rhs))
         s = self.sliding_variable(kin)
         return u_eq + self.k * switching(self.boundary, s, self.phi), state
-
-
-def _vehicle_types():
-    from .train import Train
-
-    return (Vehicle, Car, Train)
-
-
-class ActuatorSettings(NamedTuple):
-    """The actuator behind a controller, read from its fields (``None`` where it has none)."""
-
-    force_limit: Any
-    tau: Any
-    period: Any
-
-
-def actuator_settings(controller) -> ActuatorSettings:
-    """``force_limit``, ``tau`` and ``period`` of ``controller`` (defaults for :class:`Passive`)."""
-    return ActuatorSettings(getattr(controller, "force_limit", None), getattr(controller, "tau", 0.0),
-                            getattr(controller, "period", None))
 
 
 PAPER_PID_GAINS = (11989.0, 42264.0, 20765.0)
@@ -261,14 +223,14 @@ PAPER_PID_GAINS = (11989.0, 42264.0, 20765.0)
 
 PAPER_SMC_GAINS = (40.0, 80.0)
 """(α [1/s], k [N]) for the paper's SMC with ``sign`` switching.  The paper does not print them;
-these were found by the grid search in :func:`vbi_jax.reproduce.search_smc_gains` (α in 5–40 1/s,
+these were found by the grid search in ``vbi_app.studies.paper.search_smc_gains`` (α in 5–40 1/s,
 k in 10–150 N; see ``results/paper/README.md``): k sets the step-rate chattering and so the peak
 body acceleration (0.056 m/s² in the paper); α barely matters once the body slides on s = 0."""
 
 
-def paper_pid(**actuator) -> PID:
-    """``PID`` with the paper's gains (both actuators)."""
-    return PID(*PAPER_PID_GAINS, **actuator)
+def paper_pid(actuator: Actuator = Actuator()) -> PID:
+    """``PID`` with the paper's gains (both actuators), behind ``actuator``."""
+    return PID(*PAPER_PID_GAINS, actuator=actuator)
 
 
 def paper_smc(boundary: str = "sign", **kwargs) -> SMC:

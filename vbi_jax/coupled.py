@@ -21,9 +21,9 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
-from ._pytree import pytree_dataclass, static_field
+from .pytree import pytree_dataclass, static_field
 from .bridge import ModalProperties, modal_properties, wavenumbers
-from .irregularity import evaluate as rail_profile
+from .irregularity import rail_profile
 from .assembly import Assembly, bmatvec, forces
 from .params import Bridge
 
@@ -287,7 +287,7 @@ class Kinematics(NamedTuple):
     wheel_vel: jnp.ndarray    # ż_j (m,) [m/s]
 
 
-class Evaluation(NamedTuple):
+class Dynamics(NamedTuple):
     """Right-hand side and the derived quantities at one instant."""
 
     xdot: jnp.ndarray           # (n_state,)
@@ -326,7 +326,7 @@ def observe(system: CoupledSystem, x, geom: Geometry) -> Kinematics:
     return _observe(system, x, geom)[0]
 
 
-def evaluate(system: CoupledSystem, x, geom: Geometry, force) -> Evaluation:
+def dynamics(system: CoupledSystem, x, geom: Geometry, force) -> Dynamics:
     """The coupled equations of motion at the instant of ``geom`` with actuator forces ``force`` (n_u,) [N].
 
     A primary actuator pushes the body point up and its wheel (into the beam) down; a secondary one
@@ -363,7 +363,7 @@ def evaluate(system: CoupledSystem, x, geom: Geometry, force) -> Evaluation:
     contact = static_loads + wheel_mass * wheel_acc - susp + wheel_u
     xdot = jnp.concatenate([rd, body_acc, qd, qdd])
     secondary = jnp.ravel(bmatvec(plant.sec_map, R)) if plant.n_secondary else jnp.zeros((0,), x.dtype)
-    return Evaluation(xdot=xdot, kin=kin, body_acc=body_acc, wheel_acc=wheel_acc, contact_force=contact,
+    return Dynamics(xdot=xdot, kin=kin, body_acc=body_acc, wheel_acc=wheel_acc, contact_force=contact,
                       on_span=on, primary_deflection=jnp.ravel(b) - kin.wheel_disp, secondary_deflection=secondary)
 
 
@@ -373,6 +373,6 @@ def vector_field(system: CoupledSystem):
 
     def f(x, stage_input):
         geom, force = stage_input
-        return evaluate(system, x, geom, force).xdot
+        return dynamics(system, x, geom, force).xdot
 
     return f

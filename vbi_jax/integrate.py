@@ -16,12 +16,11 @@ from typing import Callable
 def rk4(f: Callable) -> Callable:
     """Return the classical RK4 step for ``f(x, u) -> ẋ``."""
 
-    def step(x, dt, inputs, k1=None):
-        """One step from ``x``; pass ``k1 = f(x, inputs[0])`` if it was already computed."""
+    def step(x, dt, inputs):
+        """One step from ``x``."""
         u_start, u_mid, u_end = inputs
         half = 0.5 * dt
-        if k1 is None:
-            k1 = f(x, u_start)
+        k1 = f(x, u_start)
         k2 = f(x + half * k1, u_mid)
         k3 = f(x + half * k2, u_mid)
         k4 = f(x + dt * k3, u_end)

@@ -13,7 +13,10 @@ import tempfile
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
+import jax
 import numpy as np
+
+from .version import __version__
 
 
 def ensure_dir(path: str | os.PathLike) -> Path:
@@ -75,11 +78,6 @@ def plain(x: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
-def read_json(path: str | os.PathLike) -> Any:
-    """Read a JSON results file."""
-    return json.loads(Path(path).read_text())
-
-
 def write_npz(path: str | os.PathLike, **arrays: Any) -> Path:
     """numpy arrays in one ``.npz``, written atomically (numeric arrays and strings only: no pickles)."""
     buf = io.BytesIO()
@@ -116,10 +114,6 @@ def _fmt(x: Any) -> Any:
 
 def provenance(argv: Sequence[str] | None = None, **parameters: Any) -> dict[str, Any]:
     """Package and jax versions, dtype, git commit (if any), command line and parameters."""
-    import jax
-
-    from . import __version__
-
     commit = None
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,

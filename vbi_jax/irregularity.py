@@ -20,7 +20,7 @@ Samples (:func:`sample`) use the spectral representation ``r(x) = Σ_k a_k cos(�
 ``a_k = √(2 S(Ω_k) ΔΩ)`` on an even grid of wavenumbers over a band and seeded uniform phases: the
 sample has the target variance exactly and its periodogram equals the target at the grid's
 wavenumbers.  A :class:`Profile` (a pytree of the three arrays) evaluates ``r``, ``r'`` and ``r''``
-in closed form at any ``x`` (:func:`evaluate`), which is what a wheel following the rail at speed
+in closed form at any ``x`` (:func:`rail_profile`), which is what a wheel following the rail at speed
 ``v`` needs (``ż ⊃ v r'``, ``z̈ ⊃ v² r''``).  Deterministic profiles — :func:`sine`, :func:`step`,
 :func:`ramp` and :func:`from_samples` (e.g. a measured profile from a CSV file,
 :func:`read_csv`) — are Profiles too.
@@ -42,8 +42,6 @@ GERMAN_OMEGA_C, GERMAN_OMEGA_R = 0.8246, 0.0206
 FRA_AV_CM2 = {1: 1.2107, 2: 1.0181, 3: 0.6816, 4: 0.5376, 5: 0.2095, 6: 0.0339}
 """FRA classes: ``A_v`` [cm²·rad/m]."""
 FRA_OMEGA_C, FRA_K = 0.8245, 0.25
-FRA_BAND = (2 * math.pi / 304.8, 2 * math.pi / 1.524)
-"""The FRA spectra's range of validity [rad/m] (wavelengths 304.8 m … 1.524 m)."""
 ISO8608_CLASSES = "ABCDEFGH"
 ISO8608_N0 = 0.1
 
@@ -116,14 +114,14 @@ def fade_in(x, start, length):
     return w, d1, d2
 
 
-def evaluate(profile, x, fade=None):
+def rail_profile(profile, x, fade=None):
     """``(r, r', r'')`` at ``x`` [m] (any shape): [m], [-], [1/m]; differentiable in ``x``.
 
     ``profile`` is a :class:`Profile` (summed in closed form) or a :class:`TabulatedProfile`
     (cubic Hermite interpolation between its nodes).  ``fade = (start, length)`` [m] multiplies the
     profile by :func:`fade_in` (derivatives by the product rule)."""
     if isinstance(profile, TabulatedProfile):
-        r, d1, d2 = profile.evaluate(x)
+        r, d1, d2 = profile.interpolate(x)
     else:
         x = jnp.asarray(x)
         inside = (x >= profile.start) & (x <= profile.stop)
@@ -168,7 +166,7 @@ class TabulatedProfile(NamedTuple):
         """Whether ``[lo, hi]`` [m] lies within the nodes (concrete tables only)."""
         return bool(np.all(np.asarray(self.origin) <= lo) and np.all(np.asarray(self.stop) >= hi))
 
-    def evaluate(self, x):
+    def interpolate(self, x):
         """``(r, r', r'')`` at ``x`` [m] (any shape)."""
         x = jnp.asarray(x)
         n = self.values.shape[-2]

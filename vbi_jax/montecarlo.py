@@ -15,17 +15,15 @@ import numpy as np
 
 from . import comfort
 from . import irregularity as ir
-from ._validate import check_int
+from .metrics import METRICS, pooled
+from .plan import Run
 from .sweep import SweepResult, batch, sweep
+from .validate import check_int
 
-METRICS = ("max_body_disp", "max_body_acc", "max_midspan", "max_force", "rms_body_disp", "rms_body_acc",
-           "rms_body_acc_wk", "rms_body_acc_wb", "sperling_wz", "en12299_nz")
-"""The metrics :func:`rough_track` summarises (``max_force``: the largest over the actuators [N];
-``en12299_nz``: ``6 × rms_body_acc_wb``, EN 12299's vertical mean-comfort term for a record of one block)."""
-
-UNITS = {"max_body_disp": "m", "max_body_acc": "m/s²", "max_midspan": "m", "max_force": "N",
-         "rms_body_disp": "m", "rms_body_acc": "m/s²", "rms_body_acc_wk": "m/s²", "rms_body_acc_wb": "m/s²",
-         "sperling_wz": "-", "en12299_nz": "-"}
+SUMMARISED = ("max_body_disp", "max_body_acc", "max_midspan", "max_force", "rms_body_disp", "rms_body_acc",
+              "rms_body_acc_wk", "rms_body_acc_wb", "sperling_wz", "en12299_nz")
+"""The metrics :func:`rough_track` summarises (:data:`vbi_jax.metrics.METRICS`; ``max_force`` as one
+number, the largest over the actuators)."""
 
 
 class Ensemble(NamedTuple):
@@ -48,7 +46,7 @@ class Ensemble(NamedTuple):
         s = self.stats[metric]
         keys = [k for k in s if k.startswith("p")]
         lo, hi = keys[0], keys[-1]
-        return f"{s['mean']:.4g} ± {s['std']:.2g} ({lo} {s[lo]:.4g} – {hi} {s[hi]:.4g}) {UNITS[metric]}"
+        return f"{s['mean']:.4g} ± {s['std']:.2g} ({lo} {s[lo]:.4g} – {hi} {s[hi]:.4g}) {METRICS[metric].units}"
 
 
 def statistics(values, percentiles=(5, 50, 95)) -> dict:
@@ -63,11 +61,10 @@ def statistics(values, percentiles=(5, 50, 95)) -> dict:
 
 
 def samples_of(result: SweepResult) -> dict:
-    """The :data:`METRICS` of every entry of a sweep, as numpy arrays (entries in order)."""
-    out = {name: np.asarray(getattr(result, name)) for name in METRICS if name not in ("max_force", "en12299_nz")}
-    out["max_force"] = np.max(np.asarray(result.max_force), axis=-1)
-    out["en12299_nz"] = 6.0 * np.asarray(result.rms_body_acc_wb)
-    return out
+    """The :data:`SUMMARISED` metrics of every entry of a sweep as numpy arrays (entries in order), each
+    one number per entry (:func:`vbi_jax.metrics.pooled` over actuators)."""
+    return {name: np.asarray([float(pooled(name, v)) for v in np.asarray(getattr(result, name))])
+            for name in SUMMARISED}
 
 
 def profiles(spectrum: str = "german", n_samples: int = 16, seed: int = 0, **kwargs) -> list:
@@ -77,9 +74,8 @@ def profiles(spectrum: str = "german", n_samples: int = 16, seed: int = 0, **kwa
 
 
 def rough_track(vehicle, bridge, controller=None, speed=None, *, spectrum: str = "german", n_samples: int = 16,
-                seed: int = 0, approach: float = 200.0, window="crossing", dt: float = 1e-4, n_modes: int = 4,
-                percentiles=(5, 50, 95), batch_size: int | None = None, progress: bool | None = None,
-                **spectrum_kwargs) -> Ensemble:
+                seed: int = 0, run: Run = Run(approach=200.0, window="crossing"), percentiles=(5, 50, 95),
+                progress: bool | None = None, **spectrum_kwargs) -> Ensemble:
     """Run ``n_samples`` crossings at ``speed`` [m/s] on seeded samples of ``spectrum`` and summarise them.
 
     Args:
@@ -88,8 +84,8 @@ def rough_track(vehicle, bridge, controller=None, speed=None, *, spectrum: str =
       spectrum, spectrum_kwargs: :func:`vbi_jax.irregularity.sample`'s (e.g. ``level="low"``,
         ``n_components=256``, ``band=(Ω_min, Ω_max)``).
       n_samples, seed: samples ``seed … seed + n_samples − 1``.
-      approach: rigid track before the span [m] (the profile fades in over its first half).
-      window: where the metrics are taken (as :func:`vbi_jax.sweep`; default the crossing).
+      run: a :class:`~vbi_jax.Run` (default a 200 m approach, over which the profile fades in, and the
+        crossing window).
       percentiles: of every metric, in [0, 100].
 
     Returns:
@@ -103,15 +99,16 @@ def rough_track(vehicle, bridge, controller=None, speed=None, *, spectrum: str =
     if not all(0.0 <= q <= 100.0 for q in qs):
         raise ValueError(f"percentiles must lie in [0, 100], got {list(qs)}")
     tracks = profiles(spectrum, n_samples, seed, **spectrum_kwargs)
-    result = sweep(vehicle, bridge, controller, np.full(len(tracks), float(speed)), dt=dt, n_modes=n_modes,
-                   window=window, track=batch(tracks), approach=approach, batch_size=batch_size, progress=progress)
+    result = sweep(vehicle, bridge, controller, np.full(len(tracks), float(speed)), run=run, track=batch(tracks),
+                   progress=progress)
     samples = samples_of(result)
     stats = {name: statistics(v, qs) for name, v in samples.items()}
+    window = run.window
     settings = {"spectrum": spectrum, **{k: (list(v) if isinstance(v, tuple) else v) for k, v in spectrum_kwargs.items()},
                 "n_components": int(np.shape(tracks[0].amplitude)[0]), "n_samples": len(tracks), "seed": int(seed),
-                "speed_m_s": float(speed), "speed_kmh": float(speed) * 3.6, "approach_m": float(approach),
-                "window": window if window is None or isinstance(window, str) else list(window), "dt_s": float(dt),
-                "n_modes": int(n_modes)}
+                "speed_m_s": float(speed), "speed_kmh": float(speed) * 3.6, "approach_m": run.approach,
+                "window": window if isinstance(window, str) else list(window), "dt_s": run.dt,
+                "n_modes": run.n_modes}
     return Ensemble(samples, stats, np.arange(seed, seed + len(tracks)), result, settings)
 
 

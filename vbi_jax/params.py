@@ -17,8 +17,9 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from ._pytree import pytree_dataclass, static_field
-from ._validate import check_int, check_nonnegative, check_positive, check_real, is_concrete
+from .assembly import make_block
+from .pytree import pytree_dataclass, static_field
+from .validate import check_int, check_nonnegative, check_positive, check_real, is_concrete
 
 STANDARD_GRAVITY = 9.81
 """m/s²; the default of :attr:`Vehicle.gravity`."""
@@ -172,8 +173,6 @@ class Vehicle:
     def assemble(self, statics: bool = True):
         """This vehicle as one block of the simulator's linear multibody form (:mod:`vbi_jax.assembly`);
         ``statics=False`` leaves the static axle loads at zero (a controller's model needs none)."""
-        from .assembly import make_block
-
         a = jnp.asarray(self.axle_offsets)
         nb = self.body_dofs
         dtype = jnp.result_type(a, self.body_mass, float)

@@ -1,26 +1,26 @@
 """Sweeps: many rollouts in one vmapped batch — over speeds, or over batches of parameters.
 
 ``sweep(vehicle, bridge, controller, speeds)`` runs one crossing per entry; any of
-``vehicle``, ``bridge``, ``controller`` may be a :class:`Batch` (the same pytree with a
-leading batch axis, built by :func:`batch`), and ``speeds`` a scalar or one speed per entry.
+``vehicle``, ``bridge``, ``controller`` (and ``track``) may be a :class:`Batch` (the same pytree with
+a leading batch axis, built by :func:`batch`), and ``speeds`` a scalar or one speed per entry.  Each
+entry is the rollout with the :class:`~vbi_jax.Metrics` reducer: its windowed peaks and RMS values
+are accumulated inside the time loop.
 
 **Time grid.** Different speeds need different durations (the crossing takes (L + d)/v).
 A batch uses *one dt for every entry, with masking*: each entry runs the batch's largest
 number of steps and its metrics are taken over its own first ``n_j`` samples, where ``n_j``
 is exactly what :func:`~vbi_jax.simulate` would use for it.  So every entry equals
-``simulate`` at that speed (same dt, same samples) to rounding, and has the single rollout's
-accuracy.  The alternative — a fixed number of steps per entry with ``dt_j = duration_j/N`` —
-costs the same per batch (every entry runs ``N`` steps either way, ``N`` set by the longest
-duration) but makes the fast entries' dt smaller than requested and breaks the equality
-with ``simulate(dt=...)``; ``benchmarks/sweep.py`` measures both.  Masking wastes the steps
-after an entry's own end; sorting the entries by length and grouping them (``groups``)
-recovers most of that for large sweeps at the price of one compilation per group.
+``simulate`` at that speed (same dt, same samples) to rounding.  The alternative — a fixed
+number of steps per entry with ``dt_j = duration_j/N`` — costs the same per batch but makes the
+fast entries' dt smaller than requested and breaks the equality with ``simulate``;
+``benchmarks/sweep.py`` measures both.  Masking wastes the steps after an entry's own end;
+sorting the entries by length and grouping them (``groups``) recovers most of that for large
+sweeps at the price of one compilation per group.
 
 **Memory.** Entries are processed ``batch_size`` at a time (the same compiled function for
-every chunk of the batch) and each rollout keeps only running peaks and sums, its geometry
-and records being held one block of steps at a time; memory does not grow with the number
-of entries or steps.  ``histories=True`` keeps the full :class:`~vbi_jax.Trajectory` of
-every entry instead (memory ∝ entries × steps).
+every chunk of the batch) and each rollout keeps only running peaks and sums; memory does not
+grow with the number of entries or steps.  ``histories=True`` keeps the full
+:class:`~vbi_jax.Trajectory` of every entry as well (memory ∝ entries × steps).
 
 **Devices.** With more than one JAX device the batch axis of each chunk is sharded over a
 1-D mesh (``NamedSharding``); results are identical.  On several hosts call
@@ -29,22 +29,21 @@ every entry instead (memory ∝ entries × steps).
 
 from __future__ import annotations
 
-import sys
-import time
 from functools import partial
 from typing import Any, NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import controllers as ctl
-from ._validate import check_int, check_positive
-from .metrics import peak, rms
-from . import comfort
-from .simulate import (COMFORT_WEIGHTINGS, MAX_MODES, RunMetrics, Trajectory, _rollout_core, check_approach, check_model,
-                       crossing_window, deck_points, default_duration, prepare_track, steps_for, travelled_range)
+from .metrics import PEAKS, SUMMARY, Metrics
+from .plan import Run, check_model, default_duration, prepare_track, steps_for, travelled_range, window_interval
+from .progress import Progress
+from .reduce import Both, History
+from .rollout import FLAT, Crossing, rollout
+from .trajectory import Trajectory, describe_status
+from .validate import check_int, check_positive
 
 SWEEP_MEMORY_ELEMENTS = 1 << 25
 """Working-set bound for one chunk of a sweep (elements: 256 MiB in float64)."""
@@ -63,7 +62,8 @@ class Batch(NamedTuple):
 
 
 def batch(items) -> Batch:
-    """Stack validated parameter pytrees (vehicles, bridges or controllers) into a :class:`Batch`.
+    """Stack validated parameter pytrees (vehicles, bridges, controllers or track profiles) into a
+    :class:`Batch`.
 
     >>> import vbi_jax as vj
     >>> b = vj.batch([vj.Bridge(L=60.0, E=E, I=0.174, mu=2e4) for E in (1.9e11, 2.07e11)])
@@ -81,24 +81,25 @@ def batch(items) -> Batch:
 
 
 class SweepResult(NamedTuple):
-    """Per-entry peaks and RMS values of a sweep; ``B`` entries, ``m`` actuators, SI units.
+    """Per-entry metrics of a sweep; ``B`` entries, SI units (each metric as :data:`vbi_jax.metrics.METRICS`
+    defines it, over the entry's ``rms_window``).
 
-    ``speed`` (B,) [m/s]; ``n_steps`` (B,) samples each entry covers; ``max_body_disp`` of
-    |r1| [m] and ``t_max_body_disp`` [s]; ``max_body_acc`` [m/s²], ``t_max_body_acc``;
-    ``max_midspan`` [m], ``t_max_midspan``; ``max_force``, ``t_max_force`` (B, m) [N, s];
-    ``rms_body_disp`` [m], ``rms_body_acc`` [m/s²] over ``rms_window`` (B, 2) [s] (the window the
-    peaks are taken over too); ``rms_body_acc_wk``, ``rms_body_acc_wb`` [m/s²] and ``sperling_wz`` [-]:
-    r̈₁ weighted by ISO 2631-1 Wk, EN 12299 Wb and Sperling's B (:mod:`vbi_jax.comfort`); ``status``
-    and ``failed_step`` (B,): each entry's run status (0 ok, 1 non-finite, 2 out of bounds, see
-    :data:`vbi_jax.simulate.STATUS`) and the first failing sample (−1: none); ``histories``: the batched :class:`~vbi_jax.Trajectory` if
-    requested (entries padded to the longest with steps past their own end), else ``None``.  The body
-    is the front vehicle's passenger body; ``max_car_acc``, ``rms_car_acc`` and ``rms_car_acc_wk``
-    (B, V) [m/s²] are every vehicle's (a train's cars); ``max_deck_acc`` (B,) [m/s²] the largest deck
-    acceleration at :data:`vbi_jax.simulate.DECK_POINTS`, at ``t_max_deck_acc`` [s].
+    ``speed`` (B,) [m/s]; ``n_steps`` (B,) samples each entry covers; ``dt`` [s]; ``status`` and
+    ``failed_step`` (B,): each entry's run status (0 ok, 1 non-finite, 2 out of bounds:
+    :data:`vbi_jax.STATUS`) and first failing sample (−1: none); ``rms_window`` (B, 2) [s]; the
+    metrics — peaks ``max_*`` with their instants ``t_max_*``, per actuator (B, n_u) for ``force``, per
+    vehicle (B, V) for ``car_acc``, per suspension element for ``stroke``; RMS values ``rms_*``; the
+    comfort-weighted ``rms_body_acc_wk``, ``rms_body_acc_wb``, ``rms_car_acc_wk``, Sperling's
+    ``sperling_wz`` and EN 12299's ``en12299_nz``; ``histories``: the batched
+    :class:`~vbi_jax.Trajectory` if requested (entries padded to the longest), else ``None``.
     """
 
     speed: np.ndarray
     n_steps: np.ndarray
+    dt: float
+    status: np.ndarray
+    failed_step: np.ndarray
+    rms_window: np.ndarray
     max_body_disp: np.ndarray
     t_max_body_disp: np.ndarray
     max_body_acc: np.ndarray
@@ -107,54 +108,37 @@ class SweepResult(NamedTuple):
     t_max_midspan: np.ndarray
     max_force: np.ndarray
     t_max_force: np.ndarray
+    max_car_acc: np.ndarray
+    t_max_car_acc: np.ndarray
+    max_deck_acc: np.ndarray
+    t_max_deck_acc: np.ndarray
+    max_stroke: np.ndarray
+    t_max_stroke: np.ndarray
     rms_body_disp: np.ndarray
     rms_body_acc: np.ndarray
-    rms_window: np.ndarray
+    rms_body_acc_wk: np.ndarray
+    rms_body_acc_wb: np.ndarray
+    sperling_wz: np.ndarray
+    en12299_nz: np.ndarray
+    rms_force: np.ndarray
+    rms_car_acc: np.ndarray
+    rms_car_acc_wk: np.ndarray
     histories: Trajectory | None = None
-    rms_body_acc_wk: np.ndarray | None = None
-    rms_body_acc_wb: np.ndarray | None = None
-    sperling_wz: np.ndarray | None = None
-    status: np.ndarray | None = None
-    failed_step: np.ndarray | None = None
-    dt: float | None = None
-    max_car_acc: np.ndarray | None = None
-    rms_car_acc: np.ndarray | None = None
-    rms_car_acc_wk: np.ndarray | None = None
-    max_deck_acc: np.ndarray | None = None
-    t_max_deck_acc: np.ndarray | None = None
 
     def failures(self) -> list[str]:
         """One line per failed entry: its index, speed and what happened where (empty: every run ok)."""
-        from .simulate import describe_status
-
         return [f"entry {i} ({self.speed[i] * 3.6:g} km/h): "
                 f"{describe_status(self.status[i], self.failed_step[i], self.dt)}"
                 for i in np.flatnonzero(np.asarray(self.status) != 0)]
 
 
-class _Progress:
-    """A one-line progress bar on stderr, shown once a sweep has run for more than ``after`` seconds."""
+METRIC_FIELDS = SUMMARY + tuple(f"t_{name}" for name in PEAKS)
+"""The fields of :class:`SweepResult` that are metrics (the reducer's names and peak instants)."""
 
-    def __init__(self, total: int, enabled: bool | None, after: float = 2.0):
-        self.total, self.enabled, self.after = total, enabled, after
-        self.start = time.perf_counter()
-        self.shown = False
 
-    def update(self, done: int) -> None:
-        elapsed = time.perf_counter() - self.start
-        if self.enabled is False or (self.enabled is None and elapsed < self.after) or self.total <= 0:
-            return
-        frac = done / self.total
-        bar = "#" * int(30 * frac)
-        eta = elapsed / frac - elapsed if frac > 0 else float("nan")
-        sys.stderr.write(f"\rsweep [{bar:<30}] {done}/{self.total} runs, {elapsed:.1f} s, eta {eta:.0f} s")
-        sys.stderr.flush()
-        self.shown = True
-
-    def close(self) -> None:
-        if self.shown:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
+def default_groups(n_entries: int) -> int:
+    """Groups of entries of similar length when none are asked for: one up to 16 entries, else 4."""
+    return 1 if n_entries <= 16 else 4
 
 
 def group_by_length(n_steps, groups: int) -> list[np.ndarray]:
@@ -191,7 +175,7 @@ def group_by_length(n_steps, groups: int) -> list[np.ndarray]:
 
 
 def _entries(vehicle, bridge, controller, speeds, track=None):
-    """Batch length and per-entry accessors; ``speeds`` broadcast against any :class:`Batch`."""
+    """Batch length and the speeds broadcast against any :class:`Batch`."""
     sizes = {x.size for x in (vehicle, bridge, controller, track) if isinstance(x, Batch)}
     speeds = np.atleast_1d(np.asarray(speeds, dtype=float))
     if speeds.ndim != 1 or speeds.size == 0:
@@ -217,71 +201,83 @@ def _stack_tree(x, idx):
     return x, None
 
 
-def _metrics_of(traj: Trajectory, t0, t1, n_valid, dt) -> RunMetrics:
-    """:class:`RunMetrics` of a full trajectory over ``k < n_valid`` and ``t0 <= t <= t1`` (as the in-loop reducer)."""
-    t_last = (n_valid - 1).astype(traj.t.dtype) * jnp.asarray(dt, traj.t.dtype)  # t_k = k·dt, as in the rollout
-    w = (jnp.maximum(t0, 0.0), jnp.minimum(t1, t_last))
-    values = [peak(getattr(traj, name), traj.t, w) for name in ("body_disp", "body_acc", "midspan", "force")]
-    # The weighted RMS values are of signals filtered from the record's start, as in the rollout.
-    weighted = [rms(comfort.weight(traj.body_acc, dt, name), traj.t, w) for name in COMFORT_WEIGHTINGS]
-    # The record runs past the entry's own end: a failure there is not this entry's.
-    mine = (traj.failed_step >= 0) & (traj.failed_step < n_valid)
-    deck = jnp.max(jnp.abs(traj.deck_acceleration(deck_points(traj.bridge, traj.t.dtype))), axis=1)
-    max_deck, t_deck = peak(deck, traj.t, w)
-    return RunMetrics(*values[0], *values[1], *values[2], *values[3], rms(traj.body_disp, traj.t, w),
-                      rms(traj.body_acc, traj.t, w), weighted[0], weighted[1], comfort.sperling_from_rms(weighted[2]),
-                      jnp.stack(w), jnp.where(mine, traj.status, 0).astype(jnp.int32),
-                      jnp.where(mine, traj.failed_step, -1).astype(jnp.int32),
-                      max_car_acc=peak(traj.car_acc, traj.t, w)[0], rms_car_acc=rms(traj.car_acc, traj.t, w),
-                      rms_car_acc_wk=rms(comfort.weight(traj.car_acc, dt, "Wk"), traj.t, w), max_deck_acc=max_deck,
-                      t_max_deck_acc=t_deck)
+class Plan(NamedTuple):
+    """A checked sweep: per entry its speed, control period in steps, samples and window (t0, t1)."""
+
+    speeds: np.ndarray
+    control_every: np.ndarray
+    n_valid: np.ndarray
+    windows: np.ndarray
+    track: Any
 
 
-@partial(jax.jit, static_argnames=("axes", "n_steps", "n_modes", "unroll", "geometry_chunk", "with_histories"))
-def _run_chunk(vehicle, bridge, controller, track, speed, m_period, n_valid, window, dt, initial_body, approach, *,
-               axes, n_steps, n_modes, unroll, geometry_chunk, with_histories):
-    def one(vehicle, bridge, controller, track, speed, m_period, n_valid, window):
-        t0, t1 = window
-        if not with_histories:
-            metrics = _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body, n_steps=n_steps,
-                                    n_modes=n_modes, unroll=unroll, window=(t0, t1, n_valid),
-                                    geometry_chunk=geometry_chunk, track=track, approach=approach)
-            return metrics, None
-        traj = _rollout_core(vehicle, bridge, controller, speed, dt, m_period, initial_body, n_steps=n_steps,
-                             n_modes=n_modes, unroll=unroll, geometry_chunk=geometry_chunk, track=track,
-                             approach=approach)
-        return _metrics_of(traj, t0, t1, n_valid, dt), traj
+def plan_entries(vehicle, bridge, controller, speeds, run: Run, track) -> Plan:
+    """Check every entry (the model once per distinct one) before anything is compiled."""
+    n, speeds = _entries(vehicle, bridge, controller, speeds, track)
+    check_positive("speeds", speeds)
+    checked = {}
+    every, n_valid, windows = np.empty(n, np.int64), np.empty(n, np.int64), np.empty((n, 2))
+    for i in range(n):
+        v, b, c = _item(vehicle, i), _item(bridge, i), _item(controller, i)
+        key = tuple(id(x) if not isinstance(x, Batch) else (id(x), i) for x in (vehicle, bridge, controller))
+        if key not in checked:
+            checked[key] = check_model(v, b, c, run.dt, run.n_modes)
+        every[i] = checked[key]
+        d = default_duration(v, b, speeds[i], run.approach) if run.duration is None else run.duration
+        n_valid[i] = steps_for(d, run.dt)
+        windows[i] = window_interval(run.window, v, b, speeds[i], run.approach)
+    # One table for every entry: it covers the rail every entry's axles travel (each vehicle's rear axle
+    # at the start, each entry's front axle at its end; the padded steps past an entry's end are masked).
+    ranges = [travelled_range(_item(vehicle, i), speeds[i], int(n_valid[i]), run.dt, run.approach) for i in range(n)]
+    span = (min(r[0] for r in ranges), max(r[1] for r in ranges))
+    if isinstance(track, Batch):
+        track = Batch(prepare_track(track.tree, span, batched=True), track.size)
+    else:
+        track = prepare_track(track, span)
+    return Plan(speeds, every, n_valid, windows, track)
 
-    return jax.vmap(one, in_axes=axes + (0, 0, 0, 0))(vehicle, bridge, controller, track, speed, m_period, n_valid,
-                                                    window)
+
+@partial(jax.jit, static_argnames=("axes", "n_steps", "n_modes", "executor", "histories"))
+def _run_group(vehicle, bridge, controller, track, speed, control_every, n_valid, window, dt, initial_body,
+               approach, *, axes, n_steps, n_modes, executor, histories):
+    def one(vehicle, bridge, controller, track, speed, control_every, n_valid, window):
+        crossing = Crossing(vehicle, bridge, controller, speed, dt, initial_body, track, approach, control_every,
+                            n_valid, n_steps=n_steps, n_modes=n_modes)
+        metrics = Metrics(window=window, names=SUMMARY)
+        return rollout(crossing, Both(metrics, History()) if histories else metrics, executor)
+
+    return jax.vmap(one, in_axes=axes + (0, 0, 0, 0))(vehicle, bridge, controller, track, speed, control_every,
+                                                    n_valid, window)
 
 
-def sweep(vehicle, bridge, controller=None, speeds=None, *, dt: float = 1e-4, duration: float | None = None,
-          n_modes: int = 4, window=None, batch_size: int | None = None, groups: int = 1, histories: bool = False,
-          progress: bool | None = None, devices=None, unroll: int = 2, track=None,
-          approach: float = 0.0) -> SweepResult:
+def _chunk_steps(vehicle, n_modes: int, rail: bool, n_steps: int, b_size: int) -> int:
+    """Steps tabulated at once so that one chunk of ``b_size`` entries stays within
+    :data:`SWEEP_MEMORY_ELEMENTS` (an estimate of the per-step working set)."""
+    m, n_dofs = vehicle.n_axles, vehicle.n_dofs
+    inverse = m * m if m <= n_modes else n_modes * n_modes  # Woodbury weights or the direct inverse
+    per_step = (3 * (m * (2 * n_modes + 1 + (3 if rail else 0)) + inverse)
+                + 3 * (4 + 2 * n_dofs + 2 * n_modes + 4 * m) + 40)
+    return max(64, min(n_steps, SWEEP_MEMORY_ELEMENTS // (b_size * per_step)))
+
+
+def sweep(vehicle, bridge, controller=None, speeds=None, *, run: Run = Run(), track=None, histories: bool = False,
+          groups: int | None = None, batch_size: int | None = None, progress: bool | None = None,
+          devices=None) -> SweepResult:
     """One rollout per entry under ``jax.vmap``; see the module docstring for the time grid.
 
     Args:
       vehicle, bridge, controller: parameter pytrees, each optionally a :class:`Batch`.
+      speeds: [m/s], > 0: a number or one per entry.
+      run: a :class:`~vbi_jax.Run`, shared by every entry (``duration=None``: each entry's own
+        default, exactly as :func:`~vbi_jax.simulate`; ``window``: where the metrics are taken).
       track: the rail's profile (as :func:`~vbi_jax.simulate`), shared or a :class:`Batch` of
         profiles with one number of cosines (or of tables on one grid): a Monte Carlo batch over
         samples (:func:`vbi_jax.montecarlo.rough_track` reports their mean and percentiles).
-      approach: rigid track before the span [m], >= 0, shared by every entry.
-      speeds: [m/s], > 0: a number or one per entry.
-      dt: RK4 step [s] shared by every entry.
-      duration: [s] for every entry; ``None``: each entry's own default (1 s after its last axle
-        leaves its span), exactly as :func:`~vbi_jax.simulate`.
-      n_modes: beam modes (static).
-      window: where peaks and RMS values are taken: ``None`` (each entry's whole record, as
-        :func:`~vbi_jax.summary`), ``"crossing"`` (from the front axle's arrival on the span until
-        the last axle leaves it) or
-        ``(t0, t1)`` [s].
-      batch_size: entries per compiled chunk (default: all, up to 256).
-      groups: sort entries by length and split them into this many groups, each run with its own
-        number of steps (one compilation each); 1 = one group.
       histories: also return every entry's full :class:`~vbi_jax.Trajectory`.
-      progress: ``True``/``False`` force the progress bar on/off; ``None`` shows it after 2 s.
+      groups: sort entries by length and split them into this many groups, each run with its own
+        number of steps (one compilation each); ``None``: :func:`default_groups`.
+      batch_size: entries per compiled chunk (default: all, up to 256); memory only.
+      progress: ``True``/``False`` force the progress line on/off; ``None`` shows it after 2 s.
       devices: devices to shard the batch over (default ``jax.devices()``); one device = no sharding.
 
     Returns:
@@ -290,129 +286,66 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, dt: float = 1e-4, du
     controller = ctl.Passive() if controller is None else controller
     if speeds is None:
         raise ValueError("speeds must be given: a number or a 1-D array [m/s]")
-    n_modes = check_int("n_modes", n_modes, lower=1, upper=MAX_MODES)
-    unroll = check_int("unroll", unroll, lower=1, upper=1024)
-    groups = check_int("groups", groups, lower=1)
-    n, speeds = _entries(vehicle, bridge, controller, speeds, track)
-    check_positive("speeds", speeds)
-    approach = check_approach(approach)
-    if batch_size is None:
-        batch_size = min(n, DEFAULT_BATCH_SIZE)
-    batch_size = check_int("batch_size", batch_size, lower=1)
-    if window is not None and not isinstance(window, str):
-        try:
-            window = tuple(float(w) for w in window)
-        except (TypeError, ValueError):
-            window = ("invalid",)
-    if window is not None and window != "crossing" and not (
-            len(window) == 2 and all(np.isfinite(window)) and 0.0 <= window[0] <= window[1]):
-        raise ValueError(f"window must be None, 'crossing' or (t0, t1) with 0 <= t0 <= t1 [s], got {window!r}")
-
-    # Validate every entry before compiling anything; model checks once per distinct model.
-    checked = {}
-    m_period = np.empty(n, dtype=np.int64)
-    n_valid = np.empty(n, dtype=np.int64)
-    windows = np.empty((n, 2))
-    for i in range(n):
-        v, b, c = _item(vehicle, i), _item(bridge, i), _item(controller, i)
-        key = tuple(id(x) if not isinstance(x, Batch) else (id(x), i) for x in (vehicle, bridge, controller))
-        if key not in checked:
-            checked[key] = check_model(v, b, c, dt, n_modes)
-        m_period[i] = checked[key]
-        d = default_duration(v, b, speeds[i], approach) if duration is None else duration
-        n_valid[i] = steps_for(d, dt)
-        if window is None:
-            windows[i] = (0.0, np.inf)
-        elif window == "crossing":
-            windows[i] = crossing_window(v, b, speeds[i], approach)
-        else:
-            windows[i] = window
-    initial_body = (np.zeros(_item(vehicle, 0).n_dofs), np.zeros(_item(vehicle, 0).n_dofs))
-    # One table for every entry: it covers the rail every entry's axles travel (each vehicle's rear axle
-    # at the start, each entry's front axle at its end; the padded steps past an entry's end are masked).
-    ranges = [travelled_range(_item(vehicle, i), speeds[i], int(n_valid[i]), dt, approach) for i in range(n)]
-    track_tree = track.tree if isinstance(track, Batch) else track
-    track_tree = prepare_track(track_tree, None, None, None, dt, approach, batched=isinstance(track, Batch),
-                               span=(min(r[0] for r in ranges), max(r[1] for r in ranges)))
-    if isinstance(track, Batch):
-        track = Batch(track_tree, track.size)
-    else:
-        track = track_tree
-
+    if not isinstance(run, Run):
+        raise ValueError(f"run must be a vbi_jax.Run, got {type(run).__name__}")
+    p = plan_entries(vehicle, bridge, controller, speeds, run, track)
+    n = p.speeds.size
+    groups = default_groups(n) if groups is None else check_int("groups", groups, lower=1)
+    batch_size = check_int("batch_size", min(n, DEFAULT_BATCH_SIZE) if batch_size is None else batch_size, lower=1)
     devices = list(jax.devices() if devices is None else devices)
     if not devices:
         raise ValueError("devices must name at least one JAX device")
     mesh = Mesh(np.asarray(devices), ("batch",)) if len(devices) > 1 else None
-
-    group_ids = group_by_length(n_valid, groups)
+    initial_body = (np.zeros(_item(vehicle, 0).n_dofs), np.zeros(_item(vehicle, 0).n_dofs))
     out: dict[str, list] = {}
-    hist = [] if histories else None
-    done = 0
-    progress_bar = _Progress(n, progress)
-    for gidx in group_ids:
-        n_steps = int(n_valid[gidx].max()) if not histories else int(n_valid.max())
+    hist = []
+    bar = Progress(n, "sweep", "runs", progress)
+    for gidx in group_by_length(p.n_valid, groups):
+        n_steps = int(p.n_valid[gidx].max()) if not histories else int(p.n_valid.max())
         b_size = min(batch_size, len(gidx))
         if mesh is not None:
             b_size = -(-b_size // len(devices)) * len(devices)
-        first = _item(vehicle, 0)
-        m, n_dofs = first.n_axles, first.n_dofs
-        inverse = m * m if m <= n_modes else n_modes * n_modes  # Woodbury weights or the direct inverse
-        per_step = (3 * (m * (2 * n_modes + 1 + (0 if track is None else 3)) + inverse)
-                    + 3 * (4 + 2 * n_dofs + 2 * n_modes + 4 * m) + 40)
-        geometry_chunk = max(64, min(n_steps, SWEEP_MEMORY_ELEMENTS // (b_size * per_step)))
+        executor = FLAT._replace(chunk=_chunk_steps(_item(vehicle, 0), run.n_modes, p.track is not None, n_steps,
+                                                    b_size))
         for start in range(0, len(gidx), b_size):
             idx = gidx[start:start + b_size]
             pad = np.concatenate([idx, np.repeat(idx[-1:], b_size - len(idx))])
             (v_in, v_ax), (b_in, b_ax), (c_in, c_ax), (t_in, t_ax) = (
-                _stack_tree(x, pad) for x in (vehicle, bridge, controller, track))
-            args = [v_in, b_in, c_in, t_in, speeds[pad], m_period[pad], n_valid[pad], windows[pad]]
+                _stack_tree(x, pad) for x in (vehicle, bridge, controller, p.track))
+            args = [v_in, b_in, c_in, t_in, p.speeds[pad], p.control_every[pad], p.n_valid[pad], p.windows[pad]]
             if mesh is not None:
                 sharded = NamedSharding(mesh, PartitionSpec("batch"))
                 args = [jax.device_put(a, sharded) if ax == 0 else a
                         for a, ax in zip(args, (v_ax, b_ax, c_ax, t_ax, 0, 0, 0, 0))]
             else:
                 args = jax.device_put(args, devices[0])
-            metrics, traj = _run_chunk(*args, dt, initial_body, approach, axes=(v_ax, b_ax, c_ax, t_ax),
-                                       n_steps=n_steps,
-                                       n_modes=n_modes, unroll=unroll, geometry_chunk=geometry_chunk,
-                                       with_histories=histories)
+            result = _run_group(*args, run.dt, initial_body, run.approach, axes=(v_ax, b_ax, c_ax, t_ax),
+                                n_steps=n_steps, n_modes=run.n_modes, executor=executor, histories=histories)
+            metrics, traj = result if histories else (result, None)
             keep = len(idx)
-            for name, value in metrics._asdict().items():
+            for name, value in metrics.items():
                 out.setdefault(name, []).append((idx, np.asarray(value)[:keep]))
             if histories:
                 hist.append((idx, jax.tree_util.tree_map(lambda a: np.asarray(a)[:keep], traj)))
-            done += keep
-            progress_bar.update(done)
-    progress_bar.close()
+            bar.update(sum(len(v[0]) for v in out["status"]))
+    bar.close()
+    gathered = {name: _gather(pieces, n) for name, pieces in out.items()}
+    return SweepResult(speed=p.speeds, n_steps=p.n_valid, dt=float(run.dt),
+                       histories=_gather_tree(hist, n) if histories else None, **gathered)
 
-    def gather(name):
-        pieces = out[name]
-        first = pieces[0][1]
-        full = np.empty((n,) + first.shape[1:], first.dtype)
-        for idx, value in pieces:
-            full[idx] = value
-        return full
 
-    result = {name: gather(name) for name in RunMetrics._fields}
-    histories_out = None
-    if histories:
-        leaves0, treedef = jax.tree_util.tree_flatten(hist[0][1])
-        full = [np.empty((n,) + leaf.shape[1:], leaf.dtype) for leaf in leaves0]
-        for idx, tr in hist:
-            for f, leaf in zip(full, jax.tree_util.tree_leaves(tr)):
-                f[idx] = leaf
-        histories_out = jax.tree_util.tree_unflatten(treedef, full)
-        # as the metrics: a failure only in the steps past an entry's own end is not that entry's
-        histories_out = histories_out._replace(status=result["status"], failed_step=result["failed_step"])
-    return SweepResult(speed=speeds, n_steps=n_valid, max_body_disp=result["max_body_disp"],
-                       t_max_body_disp=result["t_max_body_disp"], max_body_acc=result["max_body_acc"],
-                       t_max_body_acc=result["t_max_body_acc"], max_midspan=result["max_midspan"],
-                       t_max_midspan=result["t_max_midspan"], max_force=result["max_force"],
-                       t_max_force=result["t_max_force"], rms_body_disp=result["rms_body_disp"],
-                       rms_body_acc=result["rms_body_acc"], rms_window=result["window"],
-                       histories=histories_out, rms_body_acc_wk=result["rms_body_acc_wk"],
-                       rms_body_acc_wb=result["rms_body_acc_wb"], sperling_wz=result["sperling_wz"],
-                       status=result["status"], failed_step=result["failed_step"], dt=float(dt),
-                       max_car_acc=result["max_car_acc"], rms_car_acc=result["rms_car_acc"],
-                       rms_car_acc_wk=result["rms_car_acc_wk"], max_deck_acc=result["max_deck_acc"],
-                       t_max_deck_acc=result["t_max_deck_acc"])
+def _gather(pieces, n: int) -> np.ndarray:
+    """Entries ``(idx, values)`` in input order (n, ...)."""
+    first = pieces[0][1]
+    full = np.empty((n,) + first.shape[1:], first.dtype)
+    for idx, value in pieces:
+        full[idx] = value
+    return full
+
+
+def _gather_tree(pieces, n: int):
+    """As :func:`_gather`, for pytrees of entries."""
+    leaves0, treedef = jax.tree_util.tree_flatten(pieces[0][1])
+    columns = [[(idx, leaf) for idx, leaf in zip([p[0] for p in pieces], leaves)]
+               for leaves in zip(*[jax.tree_util.tree_leaves(tr) for _, tr in pieces])]
+    return jax.tree_util.tree_unflatten(treedef, [_gather(col, n) for col in columns])

@@ -20,9 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._pytree import pytree_dataclass
-from ._validate import check_real, is_concrete
-from .car import Car
+from .pytree import pytree_dataclass
+from .validate import check_real, is_concrete
+from .car import ZENG2014_CAR_LENGTH, Car, zeng2014_motor_car, zeng2014_trailer_car
 from .params import Vehicle, moving_force
 
 MEMBER_TYPES = (Vehicle, Car)
@@ -173,8 +173,6 @@ def zeng2014_train(formation: str = CRH2_FORMATION, actuation: str = "primary") 
     >>> zeng2014_train().n_axles
     32
     """
-    from .car import ZENG2014_CAR_LENGTH, zeng2014_motor_car, zeng2014_trailer_car
-
     if not isinstance(formation, str) or not formation or set(formation) - {"T", "M"}:
         raise ValueError(f"formation must be a non-empty string of 'T' (trailer) and 'M' (motor) cars, got {formation!r}")
     make = {"T": zeng2014_trailer_car, "M": zeng2014_motor_car}

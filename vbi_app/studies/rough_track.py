@@ -1,4 +1,4 @@
-"""``results/rough_track/``: the paper's controllers and tuned ones on rough track, written by ``vbi-jax reproduce``.
+"""``results/rough_track/``: the paper's controllers and tuned ones on rough track (``vbi-jax reproduce``).
 
 At 300 km/h on the paper's bogie and bridge, with a 200 m approach (the profile fades in over its
 first 100 m, the bogie settles over the next 100 m) and every metric over the crossing window:
@@ -22,13 +22,14 @@ from pathlib import Path
 
 import numpy as np
 
+import tuning
 import vbi_jax as vj
-from vbi_jax import io, plots
+from vbi_jax import io
 from vbi_jax import irregularity as ir
 from vbi_jax import montecarlo as mc
-from vbi_jax.reproduce import SPEED
 
-from .tuner import tune
+from .. import plots
+from .paper import SPEED
 
 APPROACH = 200.0
 """Rigid track before the span [m] (fade-in over the first half)."""
@@ -41,24 +42,30 @@ TUNED_COLOURS = {"PID tuned (smooth)": "#9467bd", "PID tuned (rough, Wk)": "#ff7
 COLUMNS = ("rms_body_acc", "rms_body_acc_wk", "rms_body_acc_wb", "sperling_wz", "en12299_nz", "max_force")
 
 
+def rough_run(dt: float) -> vj.Run:
+    """The study's crossings: the approach and the crossing window, at ``dt`` [s]."""
+    return vj.Run(dt=dt, approach=APPROACH, window="crossing")
+
+
 def _controllers(veh, br, dt: float, max_steps: int, n_train: int) -> tuple[dict, dict]:
     """The five controllers, and the two tunings' summaries."""
-    kw = dict(force_limit=FORCE_LIMIT, tau=TAU, dt=dt, max_steps=max_steps)
-    smooth = tune(veh, br, vj.paper_pid(), speeds=SPEED, **kw)
+    pid = vj.paper_pid(vj.Actuator(force_limit=FORCE_LIMIT, tau=TAU))
+    optimizer = tuning.Optimizer(max_steps=max_steps)
+    smooth = tuning.tune(veh, br, pid, speeds=SPEED, run=vj.Run(dt=dt), optimizer=optimizer)
     train = mc.profiles(n_samples=n_train, seed=TRAIN_SEED, **SPECTRUM)
-    rough = tune(veh, br, vj.paper_pid(), speeds=SPEED, tracks=train, approach=APPROACH, window="crossing",
-                 objective="rms_body_acc_wk", **kw)
+    rough = tuning.tune(veh, br, pid, speeds=SPEED, tracks=train, run=rough_run(dt), objective="rms_body_acc_wk",
+                        optimizer=optimizer)
     ctrl = {"passive": vj.Passive(), "pid": vj.paper_pid(), "smc": vj.paper_smc(),
             "PID tuned (smooth)": smooth.controller, "PID tuned (rough, Wk)": rough.controller}
     info = {name: {"gains": r.gains(), "evaluations": r.evaluations, "status": r.status,
                    "wall_time_s": r.wall_time, "cost_start": r.metrics["before"]["cost"],
-                   "cost_tuned": r.metrics["after"]["cost"], "objective": r.settings["objective"]}
+                   "cost_tuned": r.metrics["after"]["cost"], "objective": r.settings.objective.describe()}
             for name, r in (("PID tuned (smooth)", smooth), ("PID tuned (rough, Wk)", rough))}
     return ctrl, info
 
 
 def _smooth_metrics(veh, br, controller, dt: float) -> dict:
-    res = vj.sweep(veh, br, controller, SPEED, dt=dt, window="crossing", approach=APPROACH, progress=False)
+    res = vj.sweep(veh, br, controller, SPEED, run=rough_run(dt), progress=False)
     out = mc.samples_of(res)
     return {k: float(v[0]) for k, v in out.items()}
 
@@ -92,7 +99,7 @@ def _figure(rows: dict):
 def _profile_figure(profile):
     """A sample of the evaluation set and its periodogram against the target spectrum."""
     x = np.linspace(-APPROACH, 100.0, 6001)
-    r, _, _ = ir.evaluate(profile, x, fade=(-APPROACH, APPROACH / 2))
+    r, _, _ = ir.rail_profile(profile, x, fade=(-APPROACH, APPROACH / 2))
     k = np.asarray(profile.wavenumber)
     with plots.style():
         fig, (a, b) = plots.plt.subplots(1, 2, figsize=(10.0, 3.4))
@@ -111,7 +118,7 @@ def _profile_figure(profile):
     return fig
 
 
-def reproduce_rough(out: str | Path = "results/rough_track", quick: bool = False) -> list[Path]:
+def write(out: str | Path = "results/rough_track", quick: bool = False) -> list[Path]:
     """Tune, evaluate and write ``out/summary.json``, ``comfort.csv``, ``comfort.png``, ``profile.png``
     and ``README.md``.  ``quick``: dt = 4e-4 s, 4 evaluation samples, 1 training sample, two tuning
     iterations — a smoke test of the pipeline, not the published numbers."""
@@ -123,8 +130,8 @@ def reproduce_rough(out: str | Path = "results/rough_track", quick: bool = False
     ctrl, tuned = _controllers(veh, br, dt, 2 if quick else 50, 1 if quick else TRAIN_SAMPLES)
     rows = {}
     for name, c in ctrl.items():
-        ens = mc.rough_track(veh, br, c, SPEED, n_samples=n_eval, seed=0, approach=APPROACH, dt=dt,
-                             progress=False, **SPECTRUM)
+        ens = mc.rough_track(veh, br, c, SPEED, n_samples=n_eval, seed=0, run=rough_run(dt), progress=False,
+                             **SPECTRUM)
         rows[name] = {"rough": ens.stats, "smooth": _smooth_metrics(veh, br, c, dt),
                       "labels": mc.comfort_labels(ens.stats)}
         settings = ens.settings
@@ -154,7 +161,7 @@ def _readme(rows, tuned, settings, dt, quick, n_eval) -> str:
         return f"{fmt.format(s['mean'])} ± {fmt.format(s['std'])}"
 
     lines = ["# Rough track: comfort of the paper's and tuned controllers", "",
-             "Written by `vbi-jax reproduce` (`tuning/rough_track.py`)" + (" in quick mode (smoke test: dt = 4e-4 s, "
+             "Written by `vbi-jax reproduce` (`vbi_app/studies/rough_track.py`)" + (" in quick mode (smoke test: dt = 4e-4 s, "
                                                                             "few samples, two tuning iterations)"
                                                                             if quick else "") + ".",
              "",

@@ -12,15 +12,16 @@ or key is refused with the list of accepted ones.  SI units, except ``speed_kmh`
 
     [controller]
     type = "pid"                      # passive | pid | smc | skyhook
-    kp = 11989.0                      # gains; force_limit [N], tau [s], period [s]; smc: boundary, phi
+    kp = 11989.0                      # gains; smc: alpha, k, phi, boundary; skyhook: c_sky
     ki = 42264.0
     kd = 20765.0
+    force_limit = 1000.0              # the actuator: force_limit [N], tau [s], period [s]
 
     [run]
     speed_kmh = 300.0                 # or speed [m/s]
-    dt = 1e-4
+    dt = 1e-4                         # the vbi_jax.Run: dt [s], duration [s], n_modes, approach [m], window
     n_modes = 4
-    approach = 0.0                    # [m]
+    approach = 0.0
     track = "smooth"                  # as `vbi-jax simulate --track`: german-low, fra-5, sine:A:L, csv:PATH
     seed = 0
 
@@ -29,15 +30,17 @@ or key is refused with the list of accepted ones.  SI units, except ``speed_kmh`
 
 from __future__ import annotations
 
-import math
 import os
 import tomllib
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from . import controllers as ctl
-from . import params
-from ._validate import check_int, check_positive
+import vbi_jax as vj
+from vbi_jax import controllers as ctl
+from vbi_jax import params
+from vbi_jax.validate import check_positive
+
+from .tracks import track_from_spec
 
 VEHICLE_PRESETS = {"paper_bogie": params.paper_bogie, "biggs": params.biggs_vehicle}
 BRIDGE_PRESETS = {"paper": params.paper_bridge, "biggs": params.biggs_bridge}
@@ -53,19 +56,21 @@ CONTROLLER_KEYS = {
     "smc": ("alpha", "k", "phi", "boundary", "force_limit", "tau", "period"),
     "skyhook": ("c_sky", "force_limit", "tau", "period"),
 }
-RUN_KEYS = ("speed_kmh", "speed", "dt", "duration", "n_modes", "approach", "track", "seed")
+RUN_KEYS = ("speed_kmh", "speed", "dt", "duration", "n_modes", "approach", "window", "track", "seed")
+ACTUATOR_KEYS = ("force_limit", "tau", "period")
 SECTIONS = ("vehicle", "bridge", "controller", "run")
 
 
 class Scenario(NamedTuple):
-    """A validated scenario: parameter pytrees and the keyword arguments of :func:`vbi_jax.simulate`
-    (``run``: ``speed`` [m/s], ``dt``, ``duration``, ``n_modes``, ``approach``, ``track``), plus the
-    names it was built from (``names``, for provenance)."""
+    """A validated scenario: the parameter pytrees, ``speed`` [m/s], the :class:`vbi_jax.Run`, the rail
+    profile (``track``, None: smooth) and the names it was built from (``names``, for provenance)."""
 
-    vehicle: params.Vehicle
+    vehicle: Any
     bridge: params.Bridge
     controller: Any
-    run: dict
+    speed: float
+    run: vj.Run
+    track: Any
     names: dict
 
 
@@ -151,44 +156,44 @@ def _controller(table: dict):
             values[k] = _scalar("[controller]", k, v)
     if kind == "passive":
         return ctl.Passive(), kind
+    actuator = vj.Actuator(**{k: values.pop(k) for k in ACTUATOR_KEYS if k in values})
     if kind == "pid":
         gains = dict(zip(("kp", "ki", "kd"), ctl.PAPER_PID_GAINS))
         gains.update(values)
-        return ctl.PID(**gains), kind
+        return ctl.PID(**gains, actuator=actuator), kind
     if kind == "smc":
-        return ctl.paper_smc(**values), kind
+        return ctl.paper_smc(**values, actuator=actuator), kind
     values.setdefault("c_sky", ctl.PAPER_PID_GAINS[2])
-    return ctl.Skyhook(**values), kind
+    return ctl.Skyhook(**values, actuator=actuator), kind
 
 
-def _run(table: dict) -> dict:
+def _run(table: dict) -> tuple[float, vj.Run, str, int]:
+    """``(speed [m/s], Run, track spec, seed)`` of the ``[run]`` table."""
     _unknown("[run]", table, RUN_KEYS)
     if "speed_kmh" in table and "speed" in table:
         raise ValueError("[run]: give speed_kmh or speed [m/s], not both")
-    run: dict[str, Any] = {}
     if "speed" in table:
-        run["speed"] = _scalar("[run]", "speed", table["speed"])
-        check_positive("[run].speed", run["speed"])
+        speed = _scalar("[run]", "speed", table["speed"])
+        check_positive("[run].speed", speed)
     else:
         kmh = _scalar("[run]", "speed_kmh", table.get("speed_kmh", 300.0))
         check_positive("[run].speed_kmh", kmh)
-        run["speed"] = kmh / 3.6
-    run["dt"] = _scalar("[run]", "dt", table.get("dt", 1e-4))
-    check_positive("[run].dt", run["dt"])
-    if "duration" in table:
-        run["duration"] = _scalar("[run]", "duration", table["duration"])
-        check_positive("[run].duration", run["duration"])
-    run["n_modes"] = check_int("[run].n_modes", table.get("n_modes", 4), lower=1)
-    approach = _scalar("[run]", "approach", table.get("approach", 0.0))
-    if not (math.isfinite(approach) and approach >= 0):
-        raise ValueError(f"[run].approach must be a finite length >= 0 [m], got {approach!r}")
-    run["approach"] = float(approach)
+        speed = kmh / 3.6
+    options = {k: (_scalar("[run]", k, table[k]) if k != "window" else table[k])
+               for k in ("dt", "duration", "approach", "window") if k in table}
+    if "n_modes" in table:
+        options["n_modes"] = table["n_modes"]
+    try:
+        run = vj.Run(**options)
+    except ValueError as exc:
+        raise ValueError(str(exc).replace("Run.", "[run].")) from None
     track = table.get("track", "smooth")
     if not isinstance(track, str):
         raise ValueError(f"[run].track must be a string (smooth, german-low, fra-5, sine:A:L, csv:PATH), got {track!r}")
-    run["track_spec"] = track
-    run["seed"] = check_int("[run].seed", table.get("seed", 0), lower=0)
-    return run
+    seed = table.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"[run].seed must be an integer in [0, inf), got {seed!r}")
+    return speed, run, track, seed
 
 
 def from_dict(data: dict, where: str = "scenario", base: str | os.PathLike | None = None) -> Scenario:
@@ -203,15 +208,12 @@ def from_dict(data: dict, where: str = "scenario", base: str | os.PathLike | Non
     vehicle, vname = _vehicle(data.get("vehicle", {"preset": "paper_bogie"}))
     bridge, bname = _bridge(data.get("bridge", {"preset": "biggs" if vname == "biggs" else "paper"}))
     controller, cname = _controller(data.get("controller", {}))
-    run = _run(data.get("run", {}))
-    spec = run.pop("track_spec")
+    speed, run, spec, seed = _run(data.get("run", {}))
     if spec.startswith("csv:") and base is not None and not os.path.isabs(spec[4:]):
         spec = "csv:" + str(Path(base) / spec[4:])
-    from .cli import track_from_spec  # one parser of track names for the CLI and the files
-
-    run["track"] = track_from_spec(spec, run.pop("seed"), name="[run].track")
+    track = track_from_spec(spec, seed, name="[run].track")
     names = {"vehicle": vname, "bridge": bname, "controller": cname, "track": spec}
-    return Scenario(vehicle, bridge, controller, run, names)
+    return Scenario(vehicle, bridge, controller, speed, run, track, names)
 
 
 def load(path: str | os.PathLike) -> Scenario:

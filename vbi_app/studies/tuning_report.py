@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 
 import vbi_jax as vj
-from vbi_jax import io, plots
-from vbi_jax.plots import plt
+from tuning.gains import UNITS as GAIN_UNITS
+from vbi_jax import io
 
-from .gains import UNITS as GAIN_UNITS
-from .tuner import default_groups
+from .. import plots
+from ..plots import plt
 
 
 def convergence_figure(result, title: str | None = None):
@@ -21,8 +21,9 @@ def convergence_figure(result, title: str | None = None):
         fig, ax = plt.subplots(figsize=(6.0, 3.4))
         ax.semilogy(h["evaluations"], h["cost"], marker=".", color=plots.colour("pid"))
         ax.set_xlabel("cost-and-gradient evaluations (rollouts per entry)")
-        ax.set_ylabel(f"cost [{result.settings['objective_units']}]")
-        ax.set_title(title or f"{result.settings['optimizer']}: {result.settings['objective']} "
+        s = result.settings
+        ax.set_ylabel(f"cost [{s.objective.units}]")
+        ax.set_title(title or f"{s.optimizer.method}: {s.objective.describe()} "
                               f"({result.status}, {result.evaluations} evaluations)")
         fig.tight_layout()
     return fig
@@ -69,10 +70,10 @@ def pareto_figure(front, points: dict | None = None, title: str | None = None):
     points (``points``: label → (peak force [N], RMS acceleration [m/s²], colour))."""
     with plots.style():
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
-        ax.plot(front.peak_force, front.rms_body_acc, marker="o", color=plots.colour("pid"),
+        ax.plot(front.max_force, front.rms_body_acc, marker="o", color=plots.colour("pid"),
                 label="tuned PID (one point per force limit)")
         labels: dict = {}  # members whose optimum does not use their whole limit can coincide: one label
-        for lim, f, a in zip(front.force_limits, front.peak_force, front.rms_body_acc):
+        for lim, f, a in zip(front.force_limits, front.max_force, front.rms_body_acc):
             key = next((k for k in labels if np.isclose(k[0], f, rtol=1e-3) and np.isclose(k[1], a, rtol=1e-3)), (f, a))
             labels.setdefault(key, []).append(f"{lim:g}")
         for (f, a), lims in labels.items():
@@ -102,11 +103,12 @@ def write_tune(result, out, vehicle, bridge, *, reference=None, label: str = "tu
     """Write ``tune.json``, ``convergence.png``, ``body_acc.png`` (at the first speed) and, for several
     speeds, ``sweep.csv``/``sweep.png`` (start, tuned and ``reference`` gains against speed) to ``out``."""
     out = io.ensure_dir(out)
-    s = result.settings
+    settings = result.settings
+    s = settings.to_json()
     speed = s["speeds_m_s"][0]
     paths = []
-    sim = dict(speed=speed, dt=s["dt_s"], n_modes=s["n_modes"])
-    before, after = vj.simulate(vehicle, bridge, result.start, **sim), vj.simulate(vehicle, bridge, result.controller, **sim)
+    run = vj.Run(dt=settings.run.dt, n_modes=settings.run.n_modes)
+    before, after = (vj.simulate(vehicle, bridge, c, speed=speed, run=run) for c in (result.start, result.controller))
     payload = result.to_json()
     payload["at_first_speed"] = {"start": vj.summary(before), "tuned": vj.summary(after)}
     if extra:
@@ -120,7 +122,7 @@ def write_tune(result, out, vehicle, bridge, *, reference=None, label: str = "tu
     if len(s["speeds_m_s"]) > 1:
         speeds = np.asarray(s["speeds_m_s"])
         kmh = speeds * 3.6
-        kw = dict(dt=s["dt_s"], n_modes=s["n_modes"], groups=default_groups(len(speeds)))
+        kw = dict(run=run)
         curves = {"start gains": (vj.sweep(vehicle, bridge, result.start, speeds, **kw), "#7f7f7f"),
                   label: (vj.sweep(vehicle, bridge, result.controller, speeds, **kw), plots.colour("pid"))}
         if reference is not None:

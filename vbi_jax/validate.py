@@ -32,23 +32,33 @@ def _fmt(arr: np.ndarray) -> str:
 
 
 def check_real(name: str, value: Any, *, lower: float | None = None, upper: float | None = None,
-               lower_open: bool = False, upper_open: bool = False) -> None:
+               lower_open: bool = False, upper_open: bool = False, allow_inf: bool = False) -> None:
     """Raise ``ValueError`` unless every element of ``value`` is finite and in range.
 
-    The range is ``lower <= value <= upper`` (strict where ``*_open``).
+    The range is ``lower <= value <= upper`` (strict where ``*_open``); ``allow_inf`` admits ``+inf``
+    (a limit that is explicitly absent).
     """
     if not is_concrete(value):
         return
     arr = _as_array(name, value)
     lo = "-inf" if lower is None else f"{lower:g}"
     hi = "inf" if upper is None else f"{upper:g}"
-    rng = f"{'(' if lower_open or lower is None else '['}{lo}, {hi}{')' if upper_open or upper is None else ']'}"
+    closed_hi = not (upper_open or upper is None) or allow_inf
+    rng = f"{'(' if lower_open or lower is None else '['}{lo}, {hi}{']' if closed_hi else ')'}"
+    if allow_inf:
+        arr = np.where(np.isposinf(arr), np.finfo(float).max, arr)
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite and in {rng}, got {_fmt(arr)}")
+        raise ValueError(f"{name} must be {'a number' if allow_inf else 'finite and'} in {rng}, got {_fmt(arr)}")
     if lower is not None and (np.any(arr <= lower) if lower_open else np.any(arr < lower)):
         raise ValueError(f"{name} must be in {rng}, got {_fmt(arr)}")
     if upper is not None and (np.any(arr >= upper) if upper_open else np.any(arr > upper)):
         raise ValueError(f"{name} must be in {rng}, got {_fmt(arr)}")
+
+
+def check_scalar(name: str, value: Any, what: str = "a scalar") -> None:
+    """``value`` must be 0-dimensional (where concrete)."""
+    if is_concrete(value) and np.ndim(value) != 0:
+        raise ValueError(f"{name} must be {what}, got shape {np.shape(value)}")
 
 
 def check_positive(name: str, value: Any) -> None:

@@ -1,4 +1,4 @@
-"""``vbi-jax reproduce``: the paper's Section 3 (v = 300 km/h, Table 1, 4 modes) into ``results/paper/``.
+"""The paper's Section 3 (v = 300 km/h, Table 1, 4 modes) into ``results/paper/`` (``vbi-jax reproduce``).
 
 Writes ``fig03_mode_shapes.png``, ``fig07_body_response.png``, ``fig08_midspan.png``,
 ``fig09_control_forces.png``, ``fig10_speed_body.png``, ``fig11_speed_midspan.png`` (the
@@ -15,13 +15,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import io, plots
-from .bridge import critical_speeds, mode_shapes, natural_frequencies
-from .controllers import PAPER_PID_GAINS, SMC, Passive, paper_pid, paper_smc
-from .metrics import peak, rms, summary
-from .params import paper_bogie, paper_bridge
-from .simulate import simulate
-from .sweep import sweep
+from vbi_jax import Run, crossing_window, io
+from vbi_jax.bridge import critical_speeds, mode_shapes, natural_frequencies
+from vbi_jax.controllers import PAPER_PID_GAINS, SMC, Passive, paper_pid, paper_smc
+from vbi_jax.metrics import peak, rms, summary
+from vbi_jax.params import paper_bogie, paper_bridge
+from vbi_jax.simulate import simulate
+from vbi_jax.sweep import sweep
+
+from .. import plots
 
 SPEED = 300 / 3.6
 """The paper's speed [m/s]."""
@@ -58,14 +60,8 @@ def controllers() -> dict[str, Any]:
 def run_cases(dt: float = 1e-4, n_modes: int = 4) -> dict[str, Any]:
     """Trajectories of the three cases at 300 km/h."""
     veh, br = paper_bogie(), paper_bridge()
-    return {name: simulate(veh, br, c, speed=SPEED, dt=dt, n_modes=n_modes) for name, c in controllers().items()}
-
-
-def crossing_window(vehicle=None, bridge=None, speed: float = SPEED) -> tuple[float, float]:
-    """``(0, time the last axle leaves the span)`` [s]."""
-    vehicle = vehicle or paper_bogie()
-    bridge = bridge or paper_bridge()
-    return 0.0, float((bridge.L + float(vehicle.spread)) / speed)
+    run = Run(dt=dt, n_modes=n_modes)
+    return {name: simulate(veh, br, c, speed=SPEED, run=run) for name, c in controllers().items()}
 
 
 def search_smc_gains(alphas=(5.0, 10.0, 20.0, 40.0), ks=tuple(np.linspace(10.0, 150.0, 15)), dt: float = 1e-4,
@@ -83,7 +79,8 @@ def search_smc_gains(alphas=(5.0, 10.0, 20.0, 40.0), ks=tuple(np.linspace(10.0, 
     A, K = np.meshgrid(np.asarray(alphas, float), np.asarray(ks, float), indexing="ij")
 
     def peaks(alpha, k):
-        tr = simulate(veh, br, SMC(alpha=alpha, k=k, boundary=boundary), speed=SPEED, dt=dt, duration=duration)
+        tr = simulate(veh, br, SMC(alpha=alpha, k=k, boundary=boundary), speed=SPEED,
+                      run=Run(dt=dt, duration=duration))
         return peak(tr.body_acc, tr.t)[0], peak(tr.force, tr.t)[0][0], peak(tr.body_disp, tr.t)[0]
 
     acc, force, disp = jax.vmap(peaks)(jnp.asarray(A.ravel()), jnp.asarray(K.ravel()))
@@ -100,7 +97,7 @@ def run_speed_sweeps(dt: float = 1e-4, step_kmh: float = 3.6, groups: int = 4) -
     lo, hi, _ = PAPER_SWEEP_KMH
     kmh = np.arange(lo, hi + 1e-9, step_kmh)
     veh, br = paper_bogie(), paper_bridge()
-    return {name: sweep(veh, br, c, kmh / 3.6, dt=dt, groups=groups) for name, c in controllers().items()}
+    return {name: sweep(veh, br, c, kmh / 3.6, run=Run(dt=dt), groups=groups) for name, c in controllers().items()}
 
 
 def local_maxima(kmh, values, lo, hi):
@@ -260,7 +257,7 @@ def _readme(ours: dict, table3_rows: list, smc_note: str, dt: float, sweep_rows:
     return "\n".join(lines) + "\n"
 
 
-def reproduce(out: str | Path = "results/paper", quick: bool = False, search: dict | None = None) -> list[Path]:
+def write(out: str | Path = "results/paper", quick: bool = False, search: dict | None = None) -> list[Path]:
     """Write the paper's figures and tables to ``out``; returns the paths written.
 
     ``quick`` uses dt = 4e-4 s (a smoke test of the pipeline, not the published numbers).
@@ -270,7 +267,7 @@ def reproduce(out: str | Path = "results/paper", quick: bool = False, search: di
     dt = 4e-4 if quick else 1e-4
     veh, br = paper_bogie(), paper_bridge()
     trajs = run_cases(dt=dt)
-    window = crossing_window(veh, br)
+    window = crossing_window(veh, br, SPEED)
     ours = {name: summary(tr) for name, tr in trajs.items()}
     paths = []
     paths.append(io.save_figure(_fig_mode_shapes(br), out / "fig03_mode_shapes.png"))
@@ -295,15 +292,36 @@ def reproduce(out: str | Path = "results/paper", quick: bool = False, search: di
                            sweeps[case].max_force[:, 0])]
     paths.append(io.write_csv(out / "sweep.csv", sweep_header, np.column_stack(sweep_cols).tolist()))
     sweep_rows = sweep_comparison(sweeps)
+    paths.append(_write_table2(out / "table2.csv", veh, br))
+    table3 = table3_rows(trajs, window)
+    paths.append(io.write_csv(out / "table3.csv", list(table3[0].keys()),
+                              [[("" if v is None else v) for v in r.values()] for r in table3]))
+    alpha, k = float(controllers()["smc"].alpha), float(controllers()["smc"].k)
+    smc_note = _smc_note(ours["smc"], alpha, k, search)
+    io.write_json(out / "summary.json", {"summary": ours, "paper": PAPER, "table3": table3,
+                                         "smc_gains": {"alpha": alpha, "k": k, "boundary": "sign"},
+                                         "smc_search": search, "sweep_comparison": sweep_rows,
+                                         "provenance": io.provenance(dt=dt, speed=SPEED, n_modes=4,
+                                                                     pid_gains=PAPER_PID_GAINS)})
+    paths.append(out / "summary.json")
+    paths.append(io.write_text_atomic(out / "README.md", _readme(ours, table3, smc_note, dt, sweep_rows, sweep_dt)))
+    return paths
 
+
+def _write_table2(path, veh, br) -> Path:
+    """Table 2: the modes' frequencies, the paper's d·ω column and the f·d/i resonance speeds."""
     omega = np.asarray(natural_frequencies(br, 5))
     cs = critical_speeds(br, float(veh.spread), n_modes=5, n_harmonics=3)
     header = ["mode", "omega_rad_s", "f_hz", "paper_omega_rad_s", "paper_critical_kmh", "d_omega_kmh",
               "resonance_i1_kmh", "resonance_i2_kmh", "resonance_i3_kmh"]
     rows = [[i + 1, omega[i], omega[i] / (2 * np.pi), PAPER_TABLE2["omega"][i], PAPER_TABLE2["critical_kmh"][i],
              float(cs.paper[i]) * 3.6, *(float(v) * 3.6 for v in np.asarray(cs.resonance)[i])] for i in range(5)]
-    paths.append(io.write_csv(out / "table2.csv", header, rows))
+    return io.write_csv(path, header, rows)
 
+
+def table3_rows(trajs: dict, window) -> list[dict]:
+    """Table 3: the RMS values over the record and over the crossing, with the paper's relative improvements
+    (PID against passive, SMC against PID)."""
     table3 = []
     for wname, w in (("record 0-%.2f s" % float(trajs["passive"].t[-1]), None),
                      ("crossing 0-%.2f s" % window[1], window)):
@@ -318,14 +336,14 @@ def reproduce(out: str | Path = "results/paper", quick: bool = False, search: di
             table3.append(dict(case=case, window=wname, rms_body_disp=d, improvement_disp_pct=imp_d,
                                rms_body_acc=a, improvement_acc_pct=imp_a,
                                improvement_relative_to=ref or ""))
-    paths.append(io.write_csv(out / "table3.csv", list(table3[0].keys()),
-                              [[("" if v is None else v) for v in r.values()] for r in table3]))
+    return table3
 
-    alpha, k = float(controllers()["smc"].alpha), float(controllers()["smc"].k)
-    s = ours["smc"]
-    smc_note = (
+
+def _smc_note(s: dict, alpha: float, k: float, search: dict | None) -> str:
+    """The README's paragraph on the SMC gains and why its body displacement is not the paper's."""
+    return (
         f"**SMC.** The paper does not print α and k. The reproduction uses α = {alpha:g} 1/s, k = {k:g} N with "
-        "`sign` switching, found by a grid search (`vbi_jax.reproduce.search_smc_gains`) minimising the squared "
+        "`sign` switching, found by a grid search (`vbi_app.studies.paper.search_smc_gains`) minimising the squared "
         "log-ratios of the peak body acceleration and the peak U₁ to the paper's 0.056 m/s² and 616 N"
         + (f" (best score {search['score']:.3g} at α = {search['alpha']:g}, k = {search['k']:g} on a "
            f"{np.shape(search['grid_score'])[0]}×{np.shape(search['grid_score'])[1]} grid)" if search else "")
@@ -335,13 +353,6 @@ def reproduce(out: str | Path = "results/paper", quick: bool = False, search: di
         "the paper's 616 N at 0.51 s), the acceleration is the step-rate chattering of k·sgn(s) (k sets it), and "
         f"the body displacement stays at {s['max_body_disp'] * 1e6:.2f} µm, not the paper's 0.625 mm. No (α, k) "
         "reaches 0.625 mm with an exact model; the paper's SMC evidently did not cancel the suspension exactly "
-        "(its Eq. 23 is garbled). Giving `SMC(model=...)` an imperfect vehicle model, an actuator lag `tau` or a "
-        "longer control `period` all move the response toward the paper's; they are studies, not the default.")
-    io.write_json(out / "summary.json", {"summary": ours, "paper": PAPER, "table3": table3,
-                                         "smc_gains": {"alpha": alpha, "k": k, "boundary": "sign"},
-                                         "smc_search": search, "sweep_comparison": sweep_rows,
-                                         "provenance": io.provenance(dt=dt, speed=SPEED, n_modes=4,
-                                                                     pid_gains=PAPER_PID_GAINS)})
-    paths.append(out / "summary.json")
-    paths.append(io.write_text_atomic(out / "README.md", _readme(ours, table3, smc_note, dt, sweep_rows, sweep_dt)))
-    return paths
+        "(its Eq. 23 is garbled). Giving `SMC(model=...)` an imperfect vehicle model, or its `Actuator` a lag "
+        "`tau` or a longer control `period`, all move the response toward the paper's; they are studies, not the "
+        "default.")

@@ -1,4 +1,4 @@
-"""``results/train/``: an 8-car high-speed train over a simply supported girder, written by ``vbi-jax reproduce``.
+"""``results/train/``: an 8-car high-speed train over a simply supported girder (``vbi-jax reproduce``).
 
 The train is :func:`vbi_jax.zeng2014_train` (the motor and trailer cars of Zeng et al. 2014, Table 1,
 in the 4M4T formation ``TMMTTMMT``, 24.275 m cars, 32 axles, 48 body DOFs); the bridge their
@@ -22,10 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
+import tuning
 import vbi_jax as vj
-from vbi_jax import io, plots
+from vbi_jax import io
 
-from .tuner import tune
+from .. import plots
 
 FORMATION = vj.CRH2_FORMATION
 ZETA = 0.01
@@ -36,13 +37,13 @@ than 0.1 % from dt = 1e-4 s."""
 SPEEDS_KMH = np.arange(150.0, 525.0, 5.0)
 DECK_LIMIT = 3.5
 """EN 1990 Annex A2 (A2.4.4.2.1): peak deck acceleration on ballasted track [m/s²] (5 m/s² direct fastened)."""
-DECK_LIMIT_DIRECT = 5.0
 FORCE_LIMIT = 5000.0
 """[N] per actuator."""
 TUNE_SPEEDS_KMH = (250.0, 350.0)
 """The tuning's speeds: the second resonance (f1·D/2 = 250 km/h) and the design speed."""
 OBJECTIVE = "rms_car_acc_wk"
-STARTS = {"primary": vj.PID(2.0e4, 1.0e4, 5.0e3), "secondary": vj.PID(5.0e5, 1.0e4, 2.0e5)}
+STARTS = {"primary": vj.PID(2.0e4, 1.0e4, 5.0e3, vj.Actuator(force_limit=FORCE_LIMIT)),
+          "secondary": vj.PID(5.0e5, 1.0e4, 2.0e5, vj.Actuator(force_limit=FORCE_LIMIT))}
 NAMES = {"passive": "passive", "primary": "PID tuned, primary actuators", "secondary": "PID tuned, secondary actuators"}
 COLOURS = {"passive": "#4d4d4d", "primary": "#1f77b4", "secondary": "#ff7f0e"}
 
@@ -53,15 +54,20 @@ def resonance_speeds(bridge, spacing: float, harmonics=(1, 2, 3)) -> list[float]
     return [f1 * spacing / i for i in harmonics]
 
 
+def crossing_run(dt: float) -> vj.Run:
+    """The study's crossings: :data:`N_MODES` modes, the crossing window, at ``dt`` [s]."""
+    return vj.Run(dt=dt, n_modes=N_MODES, window="crossing")
+
+
 def _tune(formation: str, actuation: str, bridge, dt: float, max_steps: int, speeds_kmh):
     trn = vj.zeng2014_train(formation, actuation)
-    return tune(trn, bridge, STARTS[actuation], speeds=[v / 3.6 for v in speeds_kmh], objective=OBJECTIVE,
-                window="crossing", force_limit=FORCE_LIMIT, dt=dt, n_modes=N_MODES, max_steps=max_steps)
+    return tuning.tune(trn, bridge, STARTS[actuation], speeds=[v / 3.6 for v in speeds_kmh], objective=OBJECTIVE,
+                       run=crossing_run(dt), optimizer=tuning.Optimizer(max_steps=max_steps))
 
 
 def _sweep(formation: str, actuation: str, controller, bridge, speeds, dt: float):
     trn = vj.zeng2014_train(formation, actuation)
-    return vj.sweep(trn, bridge, controller, speeds, dt=dt, n_modes=N_MODES, window="crossing", progress=False)
+    return vj.sweep(trn, bridge, controller, speeds, run=crossing_run(dt), progress=False)
 
 
 def _figures(kmh, results: dict, bridge, formation: str):
@@ -103,7 +109,7 @@ def _figures(kmh, results: dict, bridge, formation: str):
     return deck, cars
 
 
-def reproduce_train(out: str | Path = "results/train", quick: bool = False) -> list[Path]:
+def write(out: str | Path = "results/train", quick: bool = False) -> list[Path]:
     """Tune both active suspensions, sweep the three trains over speed and write ``out/speed.csv``,
     ``deck.png``, ``cars.png``, ``summary.json`` and ``README.md``.  ``quick``: dt = 4e-4 s, a
     two-car train, three speeds and one tuning iteration at one speed — a smoke test of the pipeline,
@@ -121,8 +127,8 @@ def reproduce_train(out: str | Path = "results/train", quick: bool = False) -> l
         tuned[actuation] = r.controller
         info[actuation] = {"gains": r.gains(), "evaluations": r.evaluations, "status": r.status,
                            "wall_time_s": r.wall_time, "cost_start": r.metrics["before"]["cost"],
-                           "cost_tuned": r.metrics["after"]["cost"], "objective": r.settings["objective"],
-                           "peak_force_N": r.metrics["after"]["mean"]["peak_force"]}
+                           "cost_tuned": r.metrics["after"]["cost"], "objective": r.settings.objective.describe(),
+                           "max_force_N": r.metrics["after"]["mean"]["max_force"]}
     speeds = kmh / 3.6
     results = {"passive": _sweep(formation, "primary", vj.Passive(), bridge, speeds, dt)}
     for actuation, controller in tuned.items():
@@ -185,7 +191,7 @@ def _readme(s: dict) -> str:
     b, p = s["bridge"], s["passive"]
     n = len(s["train"]["formation"])
     lines = [f"# {'An' if n in (8, 11, 18) else 'A'} {n}-car train over a simply supported girder", "",
-             "Written by `vbi-jax reproduce` (`tuning/train_study.py`)" + (
+             "Written by `vbi-jax reproduce` (`vbi_app/studies/train.py`)" + (
                  " in quick mode (smoke test: a two-car train, dt = 4e-4 s, three speeds, one tuning iteration)"
                  if s["quick"] else "") + ".", "",
              f"Train: {s['train']['formation']} ({s['train']['n_axles']} axles), the motor (M) and trailer (T) cars of "

@@ -1,0 +1,220 @@
+"""The ``vbi-jax`` command line: the parser and the entry point (km/h at this boundary only; SI inside).
+
+Commands (what each does: :mod:`vbi_app.commands`):
+  simulate   one crossing: time histories (CSV), peaks (JSON), figure (PNG)
+  sweep      peaks and RMS values against speed (CSV, JSON, PNG)
+  tune       automatic gain tuning (PID, SMC, skyhook) under an actuator limit
+  bench      performance figures and ratios into results/bench.json and results/bench.md
+  reproduce  the paper's figures and tables into results/paper/ (and results/tuning/, results/rough_track/,
+             results/train/)
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from typing import Sequence
+
+import jax
+
+from . import commands
+
+VEHICLE_CHOICES = ("bogie", "biggs", "force", "car", "train")
+BRIDGE_CHOICES = ("paper", "biggs", "zeng2014")
+VEHICLE_HELP = ("bogie: the paper's half car; biggs: Section 2.3 sprung mass; force: the bogie's static axle loads "
+                "as moving forces; car: the Zeng et al. (2014) trailer car (10-DOF: car body, two bogies, four "
+                "wheelsets); train: eight such cars, 4M4T (vbi_jax.zeng2014_train)")
+BRIDGE_HELP = ("paper: Table 1; biggs: Section 2.3; zeng2014: the 32.5 m girder of Zeng et al. (2014), f1 = 5.72 Hz "
+               "(default: matches the vehicle)")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line and exit 2, like every other bad input
+        self.print_usage(sys.stderr)
+        print(f"vbi-jax: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _add_controller_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("controller")
+    g.add_argument("--controller", choices=("passive", "pid", "smc", "skyhook"), default="passive")
+    g.add_argument("--kp", type=float, default=11989.0, help="PID proportional gain [N/m] (paper: 11989)")
+    g.add_argument("--ki", type=float, default=42264.0, help="PID integral gain [N/(m·s)] (paper: 42264)")
+    g.add_argument("--kd", type=float, default=20765.0, help="PID derivative gain [N·s/m] (paper: 20765)")
+    g.add_argument("--alpha", type=float, default=None, help="SMC sliding-surface slope [1/s] (default: the reproduction's 40)")
+    g.add_argument("--k-switch", type=float, default=None, help="SMC switching gain [N] (default: the reproduction's 80)")
+    g.add_argument("--boundary", default=None, help="SMC switching: sign (default), sat or tanh")
+    g.add_argument("--phi", type=float, default=None, help="SMC boundary-layer width [m/s] (default 1e-3)")
+    g.add_argument("--c-sky", type=float, default=5000.0, help="skyhook damping [N·s/m]")
+    g.add_argument("--force-limit", type=float, default=None, help="actuator saturation |U| <= U_max [N]")
+    g.add_argument("--tau", type=float, default=0.0, help="actuator first-order lag [s]")
+    g.add_argument("--period", type=float, default=None, help="control period [s], a multiple of dt")
+
+
+CONFIG_REPLACES = ("vehicle", "bridge", "speed_kmh", "modes", "dt", "duration", "track", "seed", "approach",
+                   "controller", "kp", "ki", "kd", "alpha", "k_switch", "boundary", "phi", "c_sky", "force_limit",
+                   "tau", "period")
+"""``vbi-jax simulate`` options that ``--config`` replaces (giving one of them too is refused)."""
+
+
+def _add_model_args(p: argparse.ArgumentParser, actuation_help: str) -> None:
+    p.add_argument("--vehicle", choices=VEHICLE_CHOICES, default="bogie", help=VEHICLE_HELP)
+    p.add_argument("--bridge", choices=BRIDGE_CHOICES, default=None, help=BRIDGE_HELP)
+    p.add_argument("--actuation", choices=("primary", "secondary"), default=None, help=actuation_help)
+
+
+def _add_run_args(p: argparse.ArgumentParser, dt_help: str = "RK4 time step [s]") -> None:
+    p.add_argument("--modes", type=int, default=4, help="number of beam modes")
+    p.add_argument("--dt", type=float, default=1e-4, help=dt_help)
+
+
+def _simulate_parser(sub) -> None:
+    s = sub.add_parser("simulate", help="one crossing: time histories (CSV), peaks (JSON), figure (PNG)")
+    _add_model_args(s, "car/train: actuators in the primary (one per wheelset) or secondary (one per bogie) "
+                       "suspension")
+    s.add_argument("--speed-kmh", type=float, default=300.0, help="speed [km/h]")
+    _add_run_args(s)
+    s.add_argument("--duration", type=float, default=None, help="[s]; default: 1 s after the last axle leaves")
+    s.add_argument("--track", default="smooth",
+                   help="rail profile: smooth, german-low, german-high, fra-1 … fra-6, iso8608-A … iso8608-H "
+                        "(seeded samples), sine:AMPLITUDE_M:WAVELENGTH_M, or csv:PATH (x [m], r [m])")
+    s.add_argument("--seed", type=int, default=0, help="seed of a sampled --track profile")
+    s.add_argument("--approach", type=float, default=0.0,
+                   help="rigid track before the span [m]; a rough profile fades in over its first half")
+    s.add_argument("--config", default=None,
+                   help="a scenario TOML file (see vbi_app.config and configs/): replaces the vehicle, bridge, "
+                        "controller and run options above")
+    s.add_argument("--out", default="results/simulate", help="output directory")
+    _add_controller_args(s)
+
+
+def _sweep_parser(sub) -> None:
+    w = sub.add_parser("sweep", help="peaks and RMS values against speed: CSV, JSON and a figure")
+    _add_model_args(w, "car/train: actuators in the primary or the secondary suspension")
+    w.add_argument("--from-kmh", type=float, default=28.8, help="first speed [km/h]")
+    w.add_argument("--to-kmh", type=float, default=540.0, help="last speed [km/h] (included)")
+    w.add_argument("--step-kmh", type=float, default=3.6, help="speed step [km/h]")
+    _add_run_args(w, "RK4 time step [s], shared by every speed")
+    w.add_argument("--groups", type=int, default=None,
+                   help="step-count groups (one compilation each; default 1 up to 16 speeds, else 4)")
+    w.add_argument("--batch-size", type=int, default=None, help="speeds per compiled chunk")
+    w.add_argument("--out", default="results/sweep", help="output directory")
+    _add_controller_args(w)
+
+
+def _tune_parser(sub) -> None:
+    t = sub.add_parser("tune", help="tune PID / SMC / skyhook gains by gradients through the rollout")
+    t.add_argument("--controller", choices=("pid", "smc", "skyhook"), default="pid",
+                   help="pid starts from the paper's gains; smc from α = 40 1/s, k = 80 N (tanh boundary, "
+                        "φ = 1e-3 m/s); skyhook from c_sky = 20765 N·s/m (the paper's Kd)")
+    t.add_argument("--speed-kmh", type=float, default=300.0, help="design speed [km/h]")
+    t.add_argument("--robust", action="store_true",
+                   help="tune over the paper's speed sweep (28.8-540 km/h every 3.6 km/h) instead of one speed")
+    t.add_argument("--speeds-kmh", type=float, nargs="+", default=None, help="tune over these speeds [km/h]")
+    t.add_argument("--force-limit", type=float, default=1000.0, help="actuator saturation |U| <= U_max [N] "
+                   "(default 1000; 'inf' for none)")
+    t.add_argument("--actuator-tau", type=float, default=0.0, help="actuator first-order lag [s]")
+    t.add_argument("--period", type=float, default=None, help="control period [s], a multiple of dt")
+    t.add_argument("--boundary", choices=("tanh", "sat", "sign"), default="tanh", help="SMC switching function")
+    t.add_argument("--objective", default="rms_body_acc",
+                   help="a metric or a weighted sum of metrics, e.g. 'rms_body_acc+1e-5*rms_force' (any of "
+                        "vbi_jax.METRICS but force_excess: rms_body_acc, max_body_acc, rms_body_disp, max_body_disp, "
+                        "rms_force, max_force, max_stroke, rms_body_acc_wk (ISO 2631-1 Wk), rms_body_acc_wb "
+                        "(EN 12299 Wb), sperling_wz, …)")
+    t.add_argument("--window", choices=("record", "crossing"), default="record",
+                   help="samples the objective is taken over: the whole record (crossing + 1 s) or the crossing")
+    t.add_argument("--optimizer", choices=("lbfgs", "adam"), default="lbfgs")
+    t.add_argument("--gradient", choices=("auto", "forward", "reverse"), default="auto",
+                   help="how the cost's gradient is computed: forward mode (one rollout carrying a tangent per "
+                        "gain), reverse mode, or auto: forward up to 16 tuned gains")
+    t.add_argument("--max-steps", type=int, default=50, help="optimiser iterations")
+    t.add_argument("--rtol", type=float, default=1e-4, help="stop when a step improves the cost by less")
+    t.add_argument("--perturb-mass", type=float, default=0.0,
+                   help="also tune over body mass (and pitch inertia) lowered and raised by this fraction, e.g. 0.1")
+    t.add_argument("--perturb-stiffness", type=float, default=0.0,
+                   help="also tune over the bridge's EI lowered and raised by this fraction, e.g. 0.1")
+    t.add_argument("--reduction", choices=("mean", "softmax"), default="mean",
+                   help="how the cost is reduced over speeds and samples")
+    t.add_argument("--per-actuator", action="store_true", help="one gain per actuator instead of shared")
+    t.add_argument("--penalty", type=float, default=0.0, help="weight of the smooth force-excess penalty")
+    _add_run_args(t)
+    t.add_argument("--quiet", action="store_true", help="no progress line")
+    t.add_argument("--checkpoint-every", type=int, default=5,
+                   help="save the optimiser state to OUT/checkpoint.npz every N iterations (and at the end)")
+    t.add_argument("--resume", action="store_true",
+                   help="continue from OUT/checkpoint.npz (same settings) instead of starting afresh")
+    t.add_argument("--out", default=None, help="output directory (default results/tuning/<controller>_<case>)")
+
+
+def _bench_parser(sub) -> None:
+    bn = sub.add_parser("bench", help="performance against a compiled floor and the usual alternatives: "
+                                      "results/bench.json and results/bench.md")
+    bn.add_argument("--full", action="store_true",
+                    help="the complete table (n_modes to 128, 32 axles, 10⁶-step memory, two devices, Nelder–Mead)")
+    bn.add_argument("--repeats", type=int, default=None, help="runs per figure (default 3, or 5 with --full)")
+    bn.add_argument("--out", default="results", help="output directory")
+
+
+def _reproduce_parser(sub) -> None:
+    r = sub.add_parser("reproduce", help="the paper's figures and tables into results/paper/, then the tuning, "
+                                         "rough-track and train studies")
+    r.add_argument("--out", default="results/paper", help="output directory")
+    r.add_argument("--tuning-out", default="results/tuning", help="output directory of the tuning cases")
+    r.add_argument("--rough-out", default="results/rough_track",
+                   help="output directory of the rough-track comparison")
+    r.add_argument("--train-out", default="results/train",
+                   help="output directory of the 8-car train study (deck acceleration, passenger comfort)")
+    r.add_argument("--no-tuning", action="store_true",
+                   help="only the paper's figures and tables (no tuning, no rough-track or train study)")
+    r.add_argument("--quick", action="store_true",
+                   help="smoke test: dt = 4e-4 s, 15 sweep speeds, no SMC gain search, two tuning iterations")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="vbi-jax", description="Differentiable vehicle–bridge interaction simulator.")
+    parser.add_argument("--float32", action="store_true", help="compute in float32 (default float64)")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for add in (_simulate_parser, _sweep_parser, _tune_parser, _bench_parser, _reproduce_parser):
+        add(sub)
+    return parser
+
+
+CACHE_ENV = "VBI_JAX_CACHE"
+
+
+def compilation_cache_dir(environ=None) -> str | None:
+    """Where the command line keeps XLA's compiled programs between runs: ``$VBI_JAX_CACHE``, else
+    ``$XDG_CACHE_HOME/vbi-jax/xla`` (``~/.cache/vbi-jax/xla``); None if ``VBI_JAX_CACHE`` is ``off``."""
+    environ = os.environ if environ is None else environ
+    value = environ.get(CACHE_ENV)
+    if value is not None:
+        return None if value.strip().lower() in ("", "off", "0", "no", "false") else value
+    base = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "vbi-jax", "xla")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    jax.config.update("jax_enable_x64", not args.float32)
+    cache = compilation_cache_dir()
+    if cache is not None and args.command != "bench":  # bench measures compilation: never from a cache
+        # A second run of the same problem loads its compiled programs instead of compiling them
+        # (a cold `vbi-jax tune` at 300 km/h: 13 s, then 6 s here).
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    try:
+        if args.command == "simulate" and args.config:
+            defaults = build_parser().parse_args(["simulate"])
+            given = [f"--{k.replace('_', '-')}" for k in CONFIG_REPLACES if getattr(args, k) != getattr(defaults, k)]
+            if given:
+                raise ValueError(f"--config sets the vehicle, bridge, controller and run options; also given: "
+                                 f"{', '.join(given)} (put them in the file)")
+        return commands.COMMANDS[args.command](args)
+    except ValueError as exc:
+        print(f"vbi-jax: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,259 @@
+"""What each ``vbi-jax`` command does, from its parsed arguments (km/h here, SI in the libraries).
+
+Every command validates all of its inputs (raising ``ValueError`` by name) before it creates an
+output folder or writes a file; results are written atomically (:mod:`vbi_jax.io`).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import tuning
+import vbi_jax as vj
+from vbi_jax import io
+from vbi_jax.controllers import PAPER_PID_GAINS
+from vbi_jax.trajectory import describe_status
+from vbi_jax.validate import check_int, check_positive
+
+from . import config, plots, reproduce
+from .bench import run_bench, write_bench
+from .studies.paper import PAPER_SWEEP_KMH
+from .studies.tuning_report import gains_text, write_tune
+from .tracks import track_from_spec
+
+KMH = 1 / 3.6
+
+
+def actuator_from_args(args) -> vj.Actuator:
+    return vj.Actuator(force_limit=args.force_limit, tau=args.tau, period=args.period)
+
+
+def controller_from_args(args):
+    """The controller (with its actuator) named on the command line."""
+    if args.controller == "passive":
+        return vj.Passive()
+    actuator = actuator_from_args(args)
+    if args.controller == "pid":
+        return vj.PID(args.kp, args.ki, args.kd, actuator=actuator)
+    if args.controller == "skyhook":
+        return vj.Skyhook(args.c_sky, actuator=actuator)
+    smc = {key: value for key, value in (("alpha", args.alpha), ("k", args.k_switch), ("phi", args.phi))
+           if value is not None}
+    return vj.paper_smc(boundary=args.boundary or "sign", **smc, actuator=actuator)
+
+
+def model_from_args(args):
+    """(vehicle, bridge, bridge name) named on the command line."""
+    actuation = getattr(args, "actuation", None)
+    if actuation is not None and args.vehicle not in ("car", "train"):
+        raise ValueError(f"--actuation applies to --vehicle car or train (the {args.vehicle}'s actuators are in its "
+                         "primary suspension)")
+    actuation = actuation or "primary"
+    vehicle = {"bogie": vj.paper_bogie, "biggs": vj.biggs_vehicle,
+               "force": lambda: vj.moving_force(vj.paper_bogie().static_axle_loads(), (1.25, -1.25)),
+               "car": lambda: vj.zeng2014_trailer_car(actuation),
+               "train": lambda: vj.zeng2014_train(actuation=actuation)}[args.vehicle]()
+    default = {"biggs": "biggs", "car": "zeng2014", "train": "zeng2014"}.get(args.vehicle, "paper")
+    bridge_name = args.bridge or default
+    bridge = {"paper": vj.paper_bridge, "biggs": vj.biggs_bridge, "zeng2014": vj.zeng2014_bridge}[bridge_name]()
+    return vehicle, bridge, bridge_name
+
+
+def run_from_args(args, **extra) -> vj.Run:
+    """The :class:`vbi_jax.Run` of ``--dt``, ``--modes`` (and ``extra``), with the options' names in errors."""
+    try:
+        return vj.Run(dt=args.dt, n_modes=args.modes, **extra)
+    except ValueError as exc:
+        raise ValueError(str(exc).replace("Run.dt", "--dt").replace("Run.n_modes", "--modes")
+                         .replace("Run.duration", "--duration").replace("Run.approach", "--approach")) from None
+
+
+def simulate(args) -> int:
+    """``vbi-jax simulate``: one crossing into time_history.csv, peaks.json and response.png."""
+    if args.config:
+        sc = config.load(args.config)
+        vehicle, bridge, controller, speed, run, track = sc.vehicle, sc.bridge, sc.controller, sc.speed, sc.run, sc.track
+        args.vehicle, bridge_name, args.controller = sc.names["vehicle"], sc.names["bridge"], sc.names["controller"]
+        source = dict(config=str(args.config), **sc.names)
+    else:
+        vehicle, bridge, bridge_name = model_from_args(args)
+        controller = controller_from_args(args)
+        check_positive("--speed-kmh", args.speed_kmh)
+        check_int("--seed", args.seed, lower=0)
+        track = track_from_spec(args.track, args.seed)
+        run = run_from_args(args, duration=args.duration, approach=args.approach)
+        speed = args.speed_kmh * KMH
+        source = dict(vehicle=args.vehicle, bridge=bridge_name, controller=args.controller, track=args.track,
+                      seed=args.seed)
+    crossing = vj.plan(vehicle, bridge, controller, speed=speed, run=run, track=track)  # every check, no compile
+    out = io.ensure_dir(args.out)
+    traj = vj.simulate(vehicle, bridge, controller, speed=speed, run=run, track=crossing.track)
+    peaks = vj.summary(traj)
+    peaks["status"] = describe_status(traj.status, traj.failed_step, run.dt)
+    params = dict(source, speed_kmh=speed / KMH, speed=speed, n_modes=run.n_modes, dt=run.dt,
+                  duration=float(traj.t[-1] + run.dt), approach_m=run.approach)
+    m, nu = vehicle.n_axles, vehicle.n_actuators
+    header = (["t_s", "body_disp_m", "body_pitch_rad", "body_acc_m_s2", "midspan_m"]
+              + [f"wheel_disp_{j + 1}_m" for j in range(m)] + [f"contact_force_{j + 1}_N" for j in range(m)]
+              + [f"force_{j + 1}_N" for j in range(nu)])
+    cols = np.column_stack([np.asarray(a) for a in (traj.t, traj.body_disp, traj.body_pitch, traj.body_acc,
+                                                     traj.midspan)]
+                           + [np.asarray(traj.wheel_disp), np.asarray(traj.contact_force), np.asarray(traj.force)])
+    io.write_csv(out / "time_history.csv", header, cols.tolist())
+    io.write_json(out / "peaks.json", {"peaks": peaks, "provenance": io.provenance(**params)})
+    fig = plots.time_figure({args.controller: traj},
+                            title=f"{args.vehicle} on {bridge_name} bridge at {speed / KMH:g} km/h")
+    io.save_figure(fig, out / "response.png")
+    print(f"max body displacement {peaks['max_body_disp'] * 1e3:.3f} mm at {peaks['t_max_body_disp']:.3f} s; "
+          f"max body acceleration {peaks['max_body_acc']:.4f} m/s² at {peaks['t_max_body_acc']:.3f} s; "
+          f"max midspan deflection {peaks['max_midspan'] * 1e3:.3f} mm at {peaks['t_max_midspan']:.3f} s")
+    print(f"wrote {out / 'time_history.csv'}, {out / 'peaks.json'}, {out / 'response.png'}")
+    if int(traj.status):
+        print(f"vbi-jax: warning: the rollout diverged: {peaks['status']} (files written for inspection)",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+SWEEP_COLUMNS = (("max_body_disp", "m"), ("t_max_body_disp", "s"), ("max_body_acc", "m_s2"),
+                 ("t_max_body_acc", "s"), ("max_midspan", "m"), ("t_max_midspan", "s"))
+
+
+def sweep(args) -> int:
+    """``vbi-jax sweep``: peaks and RMS values against speed into sweep.csv, sweep.json and sweep.png."""
+    vehicle, bridge, bridge_name = model_from_args(args)
+    controller = controller_from_args(args)
+    for name in ("--from-kmh", "--to-kmh", "--step-kmh"):
+        check_positive(name, getattr(args, name[2:].replace("-", "_")))
+    if args.to_kmh < args.from_kmh:
+        raise ValueError(f"--to-kmh must be >= --from-kmh = {args.from_kmh:g}, got {args.to_kmh:g}")
+    kmh = np.arange(args.from_kmh, args.to_kmh + 1e-9 * args.to_kmh, args.step_kmh)
+    run = run_from_args(args)
+    out = io.ensure_dir(args.out)
+    res = vj.sweep(vehicle, bridge, controller, kmh * KMH, run=run, groups=args.groups, batch_size=args.batch_size)
+    m = vehicle.n_actuators
+    header = (["speed_kmh", "speed_m_s", "n_steps"] + [f"{n}_{u}" for n, u in SWEEP_COLUMNS]
+              + [f"max_force_{j + 1}_N" for j in range(m)]
+              + ["rms_body_disp_m", "rms_body_acc_m_s2", "rms_body_acc_wk_m_s2", "rms_body_acc_wb_m_s2",
+                 "sperling_wz", "rms_window_start_s", "rms_window_end_s", "max_deck_acc_m_s2",
+                 "worst_car_max_acc_m_s2", "worst_car_rms_acc_wk_m_s2", "status"])
+    rows = np.column_stack([kmh, res.speed, res.n_steps] + [getattr(res, n) for n, _ in SWEEP_COLUMNS]
+                           + [res.max_force, res.rms_body_disp, res.rms_body_acc, res.rms_body_acc_wk,
+                              res.rms_body_acc_wb, res.sperling_wz, res.rms_window, res.max_deck_acc,
+                              np.max(res.max_car_acc, axis=1), np.max(res.rms_car_acc_wk, axis=1)])
+    status = [vj.STATUS[int(c)] for c in res.status]
+    io.write_csv(out / "sweep.csv", header, [[*r[:2], int(r[2]), *r[3:], st] for r, st in zip(rows.tolist(), status)])
+    i, j, k = (int(np.argmax(a)) for a in (res.max_body_disp, res.max_midspan, res.max_deck_acc))
+    peaks = dict(max_body_disp=float(res.max_body_disp[i]), at_kmh=float(kmh[i]),
+                 max_midspan=float(res.max_midspan[j]), midspan_at_kmh=float(kmh[j]),
+                 max_deck_acc=float(res.max_deck_acc[k]), deck_acc_at_kmh=float(kmh[k]))
+    failures = res.failures()
+    io.write_json(out / "sweep.json", {"peaks": peaks, "failures": failures, "provenance": io.provenance(
+        vehicle=args.vehicle, bridge=bridge_name, controller=args.controller, from_kmh=args.from_kmh,
+        to_kmh=args.to_kmh, step_kmh=args.step_kmh, n_modes=run.n_modes, dt=run.dt)})
+    # the axle pattern's period: a train's vehicle length, else the vehicle's axle spread
+    period = (float(np.asarray(vehicle.positions)[1]) if isinstance(vehicle, vj.Train) and vehicle.n_vehicles > 1
+              else float(vehicle.spread))
+    cs = vj.critical_speeds(bridge, period or 1.0, n_modes=5)
+    fig = plots.speed_figure({args.controller: res}, title=f"{args.vehicle} on {bridge_name} bridge",
+                             paper_kmh=np.asarray(cs.paper) * 3.6)
+    io.save_figure(fig, out / "sweep.png")
+    print(f"{len(kmh)} speeds: max body displacement {peaks['max_body_disp'] * 1e3:.3f} mm at {peaks['at_kmh']:g} "
+          f"km/h; max midspan {peaks['max_midspan'] * 1e3:.3f} mm at {peaks['midspan_at_kmh']:g} km/h")
+    print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.json'}, {out / 'sweep.png'}")
+    for line in failures:
+        print(f"vbi-jax: warning: diverged: {line}", file=sys.stderr)
+    return 1 if failures else 0
+
+
+def tune_start(name: str, actuator: vj.Actuator, boundary: str = "tanh"):
+    """The controller ``vbi-jax tune`` starts from, behind ``actuator``."""
+    if name == "pid":
+        return vj.paper_pid(actuator)
+    if name == "smc":
+        return vj.paper_smc(boundary=boundary, actuator=actuator)
+    return vj.Skyhook(c_sky=PAPER_PID_GAINS[2], actuator=actuator)
+
+
+def _tune_speeds(args) -> tuple[np.ndarray, str]:
+    """The speeds [km/h] ``vbi-jax tune`` tunes over, and the case's name."""
+    if args.robust and args.speeds_kmh:
+        raise ValueError("give --robust or --speeds-kmh, not both")
+    if args.robust:
+        lo, hi, step = PAPER_SWEEP_KMH
+        return np.arange(lo, hi + 1e-9, step), "robust"
+    if args.speeds_kmh:
+        kmh, case = np.asarray(args.speeds_kmh, dtype=float), "speeds"
+    else:
+        check_positive("--speed-kmh", args.speed_kmh)
+        kmh, case = np.asarray([args.speed_kmh]), f"{args.speed_kmh:g}kmh"
+    for v in kmh:
+        check_positive("--speeds-kmh", v)
+    return kmh, case
+
+
+def tune(args) -> int:
+    """``vbi-jax tune``: gains tuned by gradients into tune.json and figures."""
+    vehicle, bridge = vj.paper_bogie(), vj.paper_bridge()
+    kmh, case = _tune_speeds(args)
+    if not math.isinf(args.force_limit):
+        check_positive("--force-limit", args.force_limit)
+    actuator = vj.Actuator(force_limit=args.force_limit, tau=args.actuator_tau, period=args.period)
+    scenarios = tuning.scenario_grid(vehicle, bridge, body_mass=args.perturb_mass, stiffness=args.perturb_stiffness)
+    if len(scenarios) > 1:
+        case += "_samples"
+    start = tune_start(args.controller, actuator, args.boundary)
+    out = args.out or f"results/tuning/{args.controller}_{case}"
+    checkpoint = Path(out) / "checkpoint.npz"  # tune() creates its folder once every input is validated
+    if args.resume and not checkpoint.exists():
+        raise ValueError(f"--resume: no checkpoint at {str(checkpoint)!r}")
+    objective = tuning.parse(args.objective, penalty=args.penalty, reduction=args.reduction)
+    result = tuning.tune(vehicle, bridge, start, speeds=kmh * KMH, run=run_from_args(args, window=args.window),
+                         objective=objective, gains=tuning.Gains(per_actuator=args.per_actuator),
+                         optimizer=tuning.Optimizer(args.optimizer, args.max_steps, args.rtol, gradient=args.gradient),
+                         scenarios=scenarios, progress=not args.quiet,
+                         checkpoint=tuning.Checkpoint(checkpoint, args.checkpoint_every, args.resume))
+    reference = vj.paper_pid() if args.controller != "pid" else None
+    paths = write_tune(result, out, vehicle, bridge, reference=reference, label=f"tuned {args.controller}")
+    b, a = result.metrics["before"], result.metrics["after"]
+    units = result.settings.objective.units
+    print(f"{result.status} after {result.evaluations} evaluations ({result.rollouts} rollouts) in "
+          f"{result.wall_time:.1f} s; cost {b['cost']:.5g} -> {a['cost']:.5g} {units} "
+          f"({100 * (1 - a['cost'] / b['cost']):.1f} % lower)" if b["cost"] and math.isfinite(b["cost"])
+          else f"{result.status}: cost -> {a['cost']:.5g}")
+    print("tuned: " + gains_text(result.controller, result.settings.space.names)
+          + f"; peak force {a['mean']['max_force']:.1f} N (limit {args.force_limit:g} N)")
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def bench(args) -> int:
+    """``vbi-jax bench``: the performance table into bench.json and bench.md."""
+    if args.repeats is not None:
+        check_int("--repeats", args.repeats, lower=1, upper=100)
+    io.ensure_dir(args.out)
+    res = run_bench(full=args.full, repeats=args.repeats, log=lambda line: print(line, file=sys.stderr))
+    paths = write_bench(res, args.out)
+    for row in res["ratios"].values():
+        if "goal" in row:
+            value = "not measured" if row["value"] is None else f"{row['value']:.3g}"
+            print(f"{row['label']}: {value} (goal {row['goal']})")
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def reproduce_all(args) -> int:
+    """``vbi-jax reproduce``: the paper's figures and the studies into results/."""
+    outs = {"paper": args.out, "tuning": args.tuning_out, "rough_track": args.rough_out, "train": args.train_out}
+    stages = ("paper",) if args.no_tuning else reproduce.STAGES
+    for stage, paths in reproduce.run(stages, outs, quick=args.quick):
+        print(f"{stage}: wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+COMMANDS = {"simulate": simulate, "sweep": sweep, "tune": tune, "bench": bench, "reproduce": reproduce_all}
+"""The command functions by name."""

@@ -1,0 +1,329 @@
+"""Checks and planning: everything settled before anything is compiled.
+
+:class:`Run` says how a crossing is simulated (time step, duration, modes, approach) and where its
+metrics are taken (the window); :func:`plan` checks one crossing — every parameter by name, with its
+accepted range — and returns the :class:`~vbi_jax.rollout.Crossing` the time loop runs: its number of
+steps, its control period in steps, its rail profile tabulated over the rail its axles travel.
+``simulate``, ``sweep`` and the tuner all plan through these functions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import assembly
+from . import controllers as ctl
+from .actuator import actuator_of
+from .car import Car
+from .irregularity import TABULATE_ABOVE, Profile, TabulatedProfile, table_spacing, tabulate
+from .params import Bridge, Vehicle
+from .rollout import Crossing
+from .train import Train
+from .train import geometry as vehicle_geometry
+from .validate import check_int, check_positive, check_real, is_concrete
+
+VEHICLE_TYPES = (Vehicle, Car, Train)
+"""What ``simulate``, ``sweep`` and ``tune`` run: one rigid body on axles, a full car, or a train of either."""
+
+RK4_STABILITY_LIMIT = 2.78
+"""ω·dt above which classical RK4 is unstable for an undamped oscillator (2√2 ≈ 2.83, with margin)."""
+
+MAX_MODES = 4096
+SMC_CONDITION_LIMIT = 1e10
+"""An SMC input matrix ``B`` with a larger condition number cannot be inverted reliably: refused."""
+
+WINDOWS = ("record", "crossing")
+
+
+def check_window(window, name: str = "window"):
+    """``"record"``, ``"crossing"`` or a pair ``(t0, t1)`` [s] with ``0 <= t0 <= t1`` (returned as floats)."""
+    if isinstance(window, str):
+        if window not in WINDOWS:
+            raise ValueError(f"{name} must be 'record', 'crossing' or a pair (t0, t1) [s], got {window!r}")
+        return window
+    try:
+        t0, t1 = (float(w) for w in window)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be 'record', 'crossing' or a pair (t0, t1) [s], got {window!r}") from None
+    if not (math.isfinite(t0) and math.isfinite(t1) and 0.0 <= t0 <= t1):
+        raise ValueError(f"{name} (t0, t1) must satisfy 0 <= t0 <= t1 [s], got {window!r}")
+    return (t0, t1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """How each crossing is simulated and where its metrics are taken; SI units, validated on
+    construction (concrete values: they set step counts and shapes).
+
+    Attributes:
+      dt: RK4 step [s], > 0 and below the model's RK4 stability limit (checked per model).
+      duration: simulated time [s], > 0; ``None``: until one second after the last axle leaves the
+        span (``ceil(duration/dt)`` steps either way).
+      n_modes: beam modes, 1 … 4096.
+      approach: rigid track before the span [m], ≥ 0: the front axle starts this far before the left
+        support.  On rough track the profile fades in over its first half (a C² smoothstep; the rear
+        axle starts on level rail), so the run starts at rest and has the second half to settle.
+      window: where metrics are taken (``sweep``, ``tune``): ``"record"`` (every sample),
+        ``"crossing"`` (the front axle's arrival on the span until the last axle leaves) or
+        ``(t0, t1)`` [s].
+    """
+
+    dt: float = 1e-4
+    duration: float | None = None
+    n_modes: int = 4
+    approach: float = 0.0
+    window: Any = "record"
+
+    def __post_init__(self) -> None:
+        check_positive("Run.dt", self.dt)
+        check_scalar_number("Run.dt", self.dt)
+        if self.duration is not None:
+            check_scalar_number("Run.duration", self.duration)
+            check_positive("Run.duration", self.duration)
+        object.__setattr__(self, "n_modes", check_int("Run.n_modes", self.n_modes, lower=1, upper=MAX_MODES))
+        check_scalar_number("Run.approach", self.approach)
+        check_real("Run.approach", self.approach, lower=0.0)
+        object.__setattr__(self, "dt", float(self.dt))
+        object.__setattr__(self, "duration", None if self.duration is None else float(self.duration))
+        object.__setattr__(self, "approach", float(self.approach))
+        object.__setattr__(self, "window", check_window(self.window, "Run.window"))
+
+    def replace(self, **changes) -> "Run":
+        """A copy with ``changes`` (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+
+def check_scalar_number(name: str, value) -> None:
+    """A concrete real number (not a bool, string, array or tracer)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+
+
+def default_duration(vehicle, bridge: Bridge, speed, approach: float = 0.0) -> float:
+    """Until one second after the last axle leaves the span [s] (the front axle starting ``approach`` [m]
+    before it)."""
+    return float((float(approach) + bridge.L + float(vehicle.spread)) / speed + 1.0)
+
+
+def crossing_window(vehicle, bridge: Bridge, speed, approach: float = 0.0) -> tuple[float, float]:
+    """``(t0, t1)`` [s]: from the front axle's arrival at the span to the last axle's departure."""
+    return float(approach) / speed, (float(approach) + float(bridge.L) + float(vehicle.spread)) / speed
+
+
+def window_interval(window, vehicle, bridge: Bridge, speed, approach: float = 0.0) -> tuple[float, float]:
+    """A :class:`Run` window as ``(t0, t1)`` [s] for one crossing (``"record"``: ``(0, inf)``)."""
+    if window == "record":
+        return 0.0, math.inf
+    if window == "crossing":
+        return crossing_window(vehicle, bridge, speed, approach)
+    return tuple(window)
+
+
+def travelled_range(vehicle, speed, n_steps: int, dt, approach: float = 0.0) -> tuple[float, float]:
+    """The stretch of rail ``[ξ_min, ξ_max]`` [m] under any axle during ``n_steps`` steps (every RK4 stage
+    included), in the span's coordinate (0 at the left support)."""
+    lo = -float(approach) - float(vehicle.spread)
+    return lo, -float(approach) + float(speed) * (n_steps + 1) * float(dt)
+
+
+def stability_frequency(vehicle, bridge: Bridge, n_modes: int) -> float:
+    """An upper estimate of the fastest rate in the model [rad/s]: highest mode, the vehicle's stiffest
+    and most damped motions on rigid track (:func:`vbi_jax.assembly.fastest_rate`), beam damping
+    (concrete parameters; it runs before, and outside, any trace)."""
+    L, EI, mu = float(bridge.L), float(bridge.E) * float(bridge.I), float(bridge.mu)
+    omega_n = (n_modes * np.pi / L) ** 2 * np.sqrt(EI / mu)
+    rates = [omega_n, float(bridge.c) / mu + 2 * float(bridge.zeta) * omega_n, assembly.fastest_rate(vehicle)]
+    return max(rates)
+
+
+def control_every(period, dt) -> int:
+    """The control period in steps: ``period / dt``, which must be a positive whole number."""
+    if period is None:
+        return 1
+    if not is_concrete((period, dt)):
+        raise ValueError("controller period and dt must be concrete numbers (not traced) to set the control rate")
+    ratio = float(period) / float(dt)
+    m = round(ratio)
+    if m < 1 or abs(ratio - m) > 1e-6 * max(1.0, ratio):
+        raise ValueError(f"controller period must be a positive whole multiple of dt = {float(dt):g} s, "
+                         f"got period = {float(period):g} s ({ratio:g} steps)")
+    return m
+
+
+def _layout(v):
+    """Type, static structure and every leaf's shape: one block structure."""
+    return jax.tree_util.tree_structure(v), tuple(np.shape(x) for x in jax.tree_util.tree_leaves(v))
+
+
+def check_controller(controller, vehicle) -> None:
+    """Refuse a controller the simulator cannot run on ``vehicle``."""
+    known = (ctl.Passive, ctl.PID, ctl.SMC, ctl.Skyhook)
+    if isinstance(controller, type):
+        raise ValueError(f"controller must be an instance (e.g. vbi_jax.{controller.__name__}(...)), "
+                         f"got the class {controller.__name__}")
+    if not isinstance(controller, known) and not (hasattr(controller, "init") and hasattr(controller, "command")):
+        raise ValueError(f"controller must be one of Passive, PID, SMC, Skyhook (or provide init/command), "
+                         f"got {type(controller).__name__}")
+    if isinstance(controller, ctl.SMC):
+        model = controller.model if controller.model is not None else vehicle
+        if _layout(model) != _layout(vehicle):
+            raise ValueError(f"SMC.model must be the same kind of vehicle as the plant ({type(vehicle).__name__}, "
+                             f"{vehicle.n_actuators} actuators, {vehicle.n_dofs} body DOFs), got "
+                             f"{type(model).__name__} with {model.n_actuators} actuators, {model.n_dofs} DOFs")
+        if model.n_dofs == 0 or model.n_actuators > model.n_dofs:
+            raise ValueError("SMC needs at most one actuator per body DOF, so that every measured point can be "
+                             f"steered (e.g. the half-car bogie, the sprung mass, a car); got {model.n_actuators} "
+                             f"actuators on {model.n_dofs} body DOFs")
+        if is_concrete(model):
+            B = assembly.rigid_track_matrices(model)[3]
+            cond = float(np.max(np.linalg.cond(B)))
+            if not cond < SMC_CONDITION_LIMIT:
+                raise ValueError(f"SMC: the input matrix B of the measured points is singular (condition number "
+                                 f"{cond:.3g} >= {SMC_CONDITION_LIMIT:g}): its actuators cannot steer them apart")
+    for name in ("kp", "ki", "kd", "c_sky", "k"):
+        gain = getattr(controller, name, None)
+        if gain is not None and is_concrete(gain) and np.ndim(gain) == 1 and np.shape(gain)[0] != vehicle.n_actuators:
+            raise ValueError(f"{type(controller).__name__}.{name} has {np.shape(gain)[0]} entries; "
+                             f"the vehicle has {vehicle.n_actuators} actuators")
+
+
+def check_model(vehicle, bridge: Bridge, controller, dt, n_modes: int) -> int:
+    """Checks that do not depend on the speed; returns the control period in steps."""
+    if not isinstance(vehicle, VEHICLE_TYPES):
+        raise ValueError(f"vehicle must be a vbi_jax.Vehicle, Car or Train, got {type(vehicle).__name__}")
+    if not isinstance(bridge, Bridge):
+        raise ValueError(f"bridge must be a vbi_jax.Bridge, got {type(bridge).__name__}")
+    check_controller(controller, vehicle)
+    if is_concrete((vehicle, bridge, dt)):
+        # Under an outer jax.jit the parameters are tracers and this check is skipped; it ran (or runs)
+        # on the concrete values wherever simulate is called outside a transformation.
+        w_max = stability_frequency(vehicle, bridge, n_modes)
+        if w_max * float(dt) > RK4_STABILITY_LIMIT:
+            raise ValueError(f"dt = {float(dt):g} s is above the RK4 stability limit {RK4_STABILITY_LIMIT}/ω_max = "
+                             f"{RK4_STABILITY_LIMIT / w_max:.3g} s for this model (ω_max = {w_max:.4g} rad/s, "
+                             f"n_modes = {n_modes}); use dt in (0, {RK4_STABILITY_LIMIT / w_max:.3g}]")
+    return control_every(actuator_of(controller).period, dt)
+
+
+def steps_for(duration, dt) -> int:
+    """Number of steps for ``duration`` [s] at ``dt`` [s]: ``ceil(duration/dt)`` (exact ratios not rounded up)."""
+    check_positive("duration", duration)
+    if not is_concrete((duration, dt)):
+        raise ValueError("duration and dt must be concrete numbers: they set the number of steps")
+    ratio = float(duration) / float(dt)
+    if ratio < 1.0 - 1e-9:
+        raise ValueError(f"duration must be at least one time step dt = {float(dt):g} s, got {float(duration):g} s")
+    return max(1, round(ratio)) if abs(ratio - round(ratio)) < 1e-6 * max(1.0, ratio) else math.ceil(ratio)
+
+
+def check_initial_body(initial_body, vehicle) -> tuple:
+    """``(r0, ṙ0)``, each (n_b,), finite; zeros (at rest in equilibrium) for ``None``."""
+    nb = vehicle.n_dofs
+    if initial_body is None:
+        return (np.zeros(nb), np.zeros(nb))
+    if len(initial_body) != 2:
+        raise ValueError("initial_body must be a pair (r0, rdot0) of arrays with one entry per body DOF")
+    for name, value in zip(("initial_body[0] (displacement)", "initial_body[1] (velocity)"), initial_body):
+        if is_concrete(value) and np.shape(value) != (nb,):
+            raise ValueError(f"{name} must have shape ({nb},) for the vehicle's {nb} body DOFs, got {np.shape(value)}")
+        check_real(name, value)
+    return tuple(initial_body)
+
+
+def check_track(track, batched: bool = False) -> None:
+    """``track`` must be None, a :class:`~vbi_jax.irregularity.Profile` of three equal-length 1-D
+    arrays or a ``TabulatedProfile`` of shape (N, 4), with finite values (checked where concrete);
+    ``batched``: each leaf carries one more leading axis."""
+    if track is None:
+        return
+    extra = 1 if batched else 0
+    if isinstance(track, TabulatedProfile):
+        shape = np.shape(track.values)
+        if len(shape) != 2 + extra or shape[-1] != 4 or shape[-2] < 2:
+            raise ValueError(f"track.values of a TabulatedProfile must have shape (N >= 2, 4), got {shape}")
+        if is_concrete(track.values) and not np.all(np.isfinite(np.asarray(track.values))):
+            raise ValueError("track.values must be finite")
+        if is_concrete(track.spacing) and not np.all(np.asarray(track.spacing) > 0):
+            raise ValueError(f"track.spacing must be > 0 [m], got {track.spacing!r}")
+        return
+    if not isinstance(track, Profile):
+        raise ValueError("track must be None, a vbi_jax.irregularity.Profile or TabulatedProfile, "
+                         f"got {type(track).__name__}")
+    shapes = {np.shape(track.amplitude), np.shape(track.wavenumber), np.shape(track.phase)}
+    if len(shapes) != 1 or len(next(iter(shapes))) != 1 + extra:
+        raise ValueError(f"track: amplitude, wavenumber and phase must be 1-D arrays of one length, got {shapes}")
+    for name in ("amplitude", "wavenumber", "phase"):
+        value = getattr(track, name)
+        if is_concrete(value) and not np.all(np.isfinite(np.asarray(value))):
+            raise ValueError(f"track.{name} must be finite")
+
+
+def prepare_track(track, span: tuple[float, float] | None, batched: bool = False):
+    """Validate ``track`` and put it in the form the rollout uses: a Profile of more than
+    :data:`~vbi_jax.irregularity.TABULATE_ABOVE` cosines is tabulated over ``span = (lo, hi)`` [m] (the
+    rail the axles travel; ``None`` where it is not concrete); a table must cover that range."""
+    check_track(track, batched)
+    if track is None or span is None:
+        return track
+    lo, hi = (float(x) for x in span)
+    margin = 1e-9 * max(1.0, abs(lo), abs(hi))
+    if isinstance(track, TabulatedProfile):
+        if is_concrete((track.origin, track.spacing)) and not track.covers(lo + margin, hi - margin):
+            raise ValueError(f"track: the table covers [{float(np.max(track.origin)):g}, "
+                             f"{float(np.min(track.stop)):g}] m but the axles travel over [{lo:g}, {hi:g}] m; "
+                             "tabulate it over that range")
+        return track
+    if np.shape(track.amplitude)[-1] > TABULATE_ABOVE and is_concrete((track.wavenumber, track.start, track.stop)):
+        return tabulate_batch(track, lo, hi) if batched else tabulate(track, lo, hi)
+    return track
+
+
+def tabulate_batch(profiles, lo: float, hi: float):
+    """Tabulate a batch of Profiles (every leaf with a leading axis) on one shared grid; the result's
+    leaves all keep the leading axis (``origin`` and ``spacing`` repeated)."""
+    spacing = table_spacing(profiles.wavenumber)
+    n = np.shape(profiles.amplitude)[0]
+    tables = [tabulate(Profile(*(jnp.broadcast_to(jnp.asarray(getattr(profiles, f)), (n,) + np.shape(
+        getattr(profiles, f))[1:])[i] for f in Profile._fields)), lo, hi, spacing) for i in range(n)]
+    return TabulatedProfile(jnp.stack([t.values for t in tables]), np.full(n, tables[0].origin),
+                            np.full(n, tables[0].spacing))
+
+
+def plan(vehicle, bridge: Bridge, controller=None, *, speed, run: Run = Run(), track=None,
+         initial_body=None) -> Crossing:
+    """Check one crossing (``ValueError`` naming the parameter and its accepted range) and plan it.
+
+    Args:
+      vehicle, bridge, controller: as :func:`vbi_jax.simulate` (``None``: ``Passive()``).
+      speed: [m/s], > 0.
+      run: a :class:`Run`.
+      track: the rail's profile (a :class:`~vbi_jax.irregularity.Profile` or ``TabulatedProfile``),
+        tabulated here over the rail the axles travel when it has many cosines; ``None``: smooth.
+      initial_body: ``(r0, ṙ0)``, each (n_b,), from static equilibrium; ``None``: at rest.
+
+    Returns:
+      The :class:`~vbi_jax.rollout.Crossing` (``n_steps = ceil(duration/dt)``).
+    """
+    controller = ctl.Passive() if controller is None else controller
+    if not isinstance(run, Run):
+        raise ValueError(f"run must be a vbi_jax.Run, got {type(run).__name__}")
+    every = check_model(vehicle, bridge, controller, run.dt, run.n_modes)
+    check_positive("speed", speed)
+    concrete = is_concrete((speed, bridge.L, vehicle_geometry(vehicle)))
+    duration = run.duration
+    if duration is None:
+        if not concrete:
+            raise ValueError("Run.duration must be given when speed, bridge.L or the axle positions are traced "
+                             "(under jax.grad/vmap); the default depends on them")
+        duration = default_duration(vehicle, bridge, speed, run.approach)
+    n_steps = steps_for(duration, run.dt)
+    span = travelled_range(vehicle, float(speed), n_steps, run.dt, run.approach) if is_concrete(
+        (speed, vehicle_geometry(vehicle))) else None
+    return Crossing(vehicle, bridge, controller, speed, run.dt, check_initial_body(initial_body, vehicle),
+                    prepare_track(track, span), run.approach, every, n_steps, n_steps=n_steps, n_modes=run.n_modes)

@@ -1,0 +1,248 @@
+"""``rollout``: one crossing's time loop — fixed-step RK4 in ``lax.scan`` — whose output a reducer chooses.
+
+Per step ``k`` (time ``t_k = k·dt``): the controller reads the measured kinematics at ``t_k`` (every
+``control_every``-th step), its demand is saturated at the actuator's force limit, and the force over
+the step is held (zero-order hold) or follows the exact first-order-lag response
+``U(h) = D + (U_k − D)·exp(−h/τ)`` (:mod:`vbi_jax.actuator`).  Sample ``k`` is the state at ``t_k``
+and the accelerations evaluated there with that step's force.
+
+The loop runs in chunks of steps.  Everything that depends on time but not on the state (the mode
+shapes at the axles, the beam's inverse mass matrix) is tabulated for a chunk at once, outside the
+loop, and the loop records only the state, the force and the demand per step; after each chunk the
+records become a :class:`~vbi_jax.Trajectory` block (:func:`vbi_jax.trajectory.block`) that the
+*reducer* (:mod:`vbi_jax.reduce`) keeps or reduces.  So ``rollout(crossing, History())`` is the
+trajectory, ``rollout(crossing, Metrics(window=...))`` its windowed metrics in memory independent of
+the number of steps, and the run's status comes with either.
+
+How the loop is laid out is an :class:`Executor` (performance only; ``simulate``, ``sweep`` and the
+tuner choose it by measurement).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import controllers as ctl
+from .actuator import actuator_of
+from .coupled import build_system, geometry_fast, observe, pack_geometry, unpack_geometry, vector_field
+from .integrate import rk4
+from .pytree import pytree_dataclass, static_field
+from .reduce import Context
+from .trajectory import Status, block, first_failure
+
+CHUNK_ELEMENTS = 1 << 22
+"""Bound on the tabulated geometry held at once (elements; 32 MiB in float64)."""
+
+SEQUENTIAL_BUFFER_BYTES = 512
+"""XLA's CPU runtime runs a loop body on its cheap sequential executor when every buffer its kernels
+touch is at most this many bytes (or the body has at most 8 kernels); otherwise on its concurrent
+executor, at about 87 ns per kernel on this project's CPU against 5 ns (``vbi-jax bench``'s profile)."""
+
+
+class Executor(NamedTuple):
+    """How the time loop is laid out; results do not depend on it beyond rounding.
+
+    ``block``: steps per block of the loop, each block an inner ``scan`` whose buffers fit XLA CPU's
+    sequential executor (:func:`block_size`); ``None`` chooses by size (2 for the paper case, 1.25×
+    faster than a flat loop), 1 is one flat loop — the faster under ``vmap`` or forward-mode
+    tangents, where the buffers outgrow that limit anyway.  ``unroll``: ``scan`` unroll of a flat loop.
+    ``chunk``: steps tabulated at once (``None``: bounded by :data:`CHUNK_ELEMENTS`).  ``remat``:
+    rematerialise each step in reverse mode (only the carry is stored per step); ``False`` stores every
+    step's intermediates (a benchmarking choice)."""
+
+    block: int | None = None
+    unroll: int = 2
+    chunk: int | None = None
+    remat: bool = True
+
+
+FLAT = Executor(block=1)
+"""One flat loop: what vmapped sweeps and the tuner run."""
+
+
+@pytree_dataclass
+class Crossing:
+    """One crossing, validated and planned (build it with :func:`vbi_jax.plan`): a pytree, so that a
+    batch of crossings vmaps and every numeric leaf can be differentiated.
+
+    ``vehicle`` (a Vehicle, Car or Train), ``bridge``, ``controller``; ``speed`` [m/s]; ``dt`` [s];
+    ``initial_body`` ``(r0, ṙ0)`` each (n_b,) [m, rad, m/s, rad/s] from static equilibrium; ``track``
+    the rail profile or None; ``approach`` [m] of rigid track before the span; ``control_every`` the
+    control period in steps; ``n_valid`` the samples that belong to this crossing (fewer than
+    ``n_steps`` in a batch padded to its longest entry; ``None``: all); ``n_steps`` (static) the steps
+    the loop runs; ``n_modes`` (static) the beam modes."""
+
+    vehicle: Any
+    bridge: Any
+    controller: Any
+    speed: Any
+    dt: Any
+    initial_body: Any
+    track: Any = None
+    approach: Any = 0.0
+    control_every: Any = 1
+    n_valid: Any = None
+    n_steps: int = static_field(default=1)
+    n_modes: int = static_field(default=4)
+
+
+def block_size(record_size: int, stage_size: int, itemsize: int) -> int:
+    """Steps per block of the time loop: the largest power of two ≤ 4 for which the block's records
+    (``record_size`` values per step) and each stage's geometry rows (``stage_size`` values per step)
+    fit in :data:`SEQUENTIAL_BUFFER_BYTES`; 1 (a flat loop) when even two do not."""
+    k = 4
+    while k > 1 and k * max(record_size, stage_size) * itemsize > SEQUENTIAL_BUFFER_BYTES:
+        k //= 2
+    return k
+
+
+def cast_floats(tree, dtype):
+    """Every floating or integer leaf of ``tree`` as ``dtype`` (integer gains such as ``kp=1`` become floats)."""
+    def cast(leaf):
+        arr = jnp.asarray(leaf)
+        floating = jnp.issubdtype(arr.dtype, jnp.floating) or jnp.issubdtype(arr.dtype, jnp.integer)
+        return arr.astype(dtype) if floating else arr
+    return jax.tree_util.tree_map(cast, tree)
+
+
+def _one_dtype(c: Crossing) -> Crossing:
+    """``c`` with one floating dtype for every real leaf (a float32 leaf among float64 ones would break
+    the scan carry); the step counts stay integers."""
+    parts = (c.vehicle, c.bridge, c.controller, c.speed, c.dt, c.initial_body)
+    dtype = jnp.result_type(*[x for x in jax.tree_util.tree_leaves(parts)
+                              if jnp.issubdtype(jnp.result_type(x), jnp.floating)])
+    vehicle, bridge, controller, speed, dt, initial_body, track, approach = cast_floats(
+        parts + (c.track, c.approach), dtype)
+    return Crossing(vehicle, bridge, controller, speed, dt, initial_body, track, approach, c.control_every,
+                    c.n_steps if c.n_valid is None else c.n_valid, n_steps=c.n_steps, n_modes=c.n_modes)
+
+
+class Loop(NamedTuple):
+    """The time loop of a crossing, ready to run: ``carry0``; ``run_chunk(carry, index) -> (carry,
+    records (chunk, record_size))``; ``chunk`` steps per chunk and ``n_chunks`` of them."""
+
+    carry0: Any
+    run_chunk: Any
+    chunk: int
+    n_chunks: int
+    record_size: int
+
+
+def time_loop(c: Crossing, system, executor: Executor) -> Loop:
+    """Lay out ``c``'s time loop (see the module docstring and :class:`Executor`)."""
+    dt, dtype, n_modes, n_steps = c.dt, jnp.result_type(c.dt), c.n_modes, c.n_steps
+    plant = system.plant
+    actuator = actuator_of(c.controller)
+    ctx = ctl.ControlContext(vehicle=c.vehicle, dt=dt * c.control_every, plant=plant)
+    step_rk4 = rk4(vector_field(system))
+    m, nu, rail = plant.n_axles, plant.n_actuators, c.track is not None
+    stage_offsets = jnp.stack([jnp.zeros((), dtype), 0.5 * dt, dt])
+    decay = actuator.decay(stage_offsets)
+
+    # Time-only data at the stage instants of every step, vectorised over a chunk of steps, one packed
+    # array per step (chunks bound its memory).  A step's last stage (t + dt) is the next step's first,
+    # so only the mid and end stages are tabulated and the end row is carried into the next step.
+    def stage_rows(t):
+        rows = pack_geometry(jax.vmap(lambda tt: geometry_fast(system, tt))(t.reshape(-1)))
+        return jax.tree_util.tree_map(lambda a: a.reshape(t.shape + a.shape[1:]), rows)
+
+    # per stage: m rows of phi | dphi | on [| rail], and the m × m Woodbury weights or the n × n inverse
+    stage_size = m * (2 * n_modes + 1 + (3 if rail else 0)) + (m * m if m <= n_modes else n_modes**2)
+    chunk = executor.chunk or max(1, min(n_steps, CHUNK_ELEMENTS // (2 * stage_size)))
+    chunk = min(chunk, n_steps)
+    record_size = system.n_state + 2 * nu
+    inner = block_size(record_size, stage_size, jnp.dtype(dtype).itemsize) if executor.block is None else executor.block
+    chunk = -(-chunk // inner) * inner  # whole blocks: the few steps past n_steps are computed and dropped
+
+    def body(carry, row):
+        x, force0, demand, cstate, start, k = carry
+        t = k.astype(dtype) * dt
+        stage = row.__getitem__ if isinstance(row, list) else (  # [mid, end], or the stages on the leading axis
+            lambda i: jax.tree_util.tree_map(lambda a: a[i], row))
+        g0 = unpack_geometry(start, t, n_modes, rail=rail)
+        g_mid, g_end = (unpack_geometry(stage(i), t + stage_offsets[i + 1], n_modes, rail=rail) for i in range(2))
+        new_demand, new_cstate = c.controller.command(cstate, observe(system, x, g0), ctx)
+        update = (k % c.control_every) == 0
+        demand = jnp.where(update, jnp.asarray(new_demand, dtype), demand)  # held between updates, unsaturated
+        cstate = jax.tree_util.tree_map(lambda new, old: jnp.where(update, new, old), new_cstate, cstate)
+        applied = actuator.saturate(demand)
+        f0, f_mid, f_end = (applied + (force0 - applied) * decay[i] for i in range(3))
+        x_next = step_rk4(x, dt, ((g0, f0), (g_mid, f_mid), (g_end, f_end)))
+        # Record only the state, the force and the raw demand (one small write per step); everything
+        # derived from them is evaluated after the chunk, vectorised (trajectory.block).
+        return (x_next, f_end, demand, cstate, stage(1), k + 1), jnp.concatenate([x, f0, demand])
+
+    # Rematerialise each step in the backward pass: reverse mode then stores only the carry per step.
+    step = jax.checkpoint(body, prevent_cse=False) if executor.remat else body
+
+    def run_chunk(carry, index):
+        ks = index * chunk + jnp.arange(chunk)
+        # The barrier keeps XLA from sinking the vectorised geometry back into the loop body.
+        rows = jax.lax.optimization_barrier(stage_rows(ks.astype(dtype)[:, None] * dt + stage_offsets[None, 1:]))
+        if inner == 1:
+            return jax.lax.scan(step, carry, rows, unroll=executor.unroll)
+        # Blocks of ``inner`` steps, each an inner loop whose every buffer is at most 512 bytes: XLA's CPU
+        # runtime then runs both loop bodies on its sequential executor (see block_size).
+        stages = [jax.tree_util.tree_map(lambda a: a[:, i].reshape((chunk // inner, inner) + a.shape[2:]), rows)
+                  for i in range(2)]
+
+        def run_block(carry, xs):
+            return jax.lax.scan(lambda cc, r: step(cc, list(r)), carry, tuple(xs))
+
+        carry, records = jax.lax.scan(run_block, carry, stages)
+        return carry, records.reshape((chunk,) + records.shape[2:])
+
+    r0, rd0 = (jnp.asarray(a, dtype) for a in c.initial_body)
+    zero_force = jnp.zeros((nu,), dtype)
+    carry0 = (jnp.concatenate([r0, rd0, jnp.zeros((2 * n_modes,), dtype)]), zero_force, zero_force,
+              c.controller.init(ctx), jax.tree_util.tree_map(lambda a: a[0], stage_rows(jnp.zeros((1,), dtype))),
+              jnp.zeros((), jnp.int32))
+    return Loop(carry0, run_chunk, chunk, -(-n_steps // chunk), record_size)
+
+
+@partial(jax.jit, static_argnames=("executor",))
+def rollout(crossing: Crossing, reducer, executor: Executor = Executor()):
+    """Run ``crossing``'s time loop and return ``reducer``'s result (see the module docstring).
+
+    Args:
+      crossing: a :class:`Crossing` (``vbi_jax.plan`` validates and builds one).
+      reducer: what to keep, e.g. ``vbi_jax.History()`` (the :class:`~vbi_jax.Trajectory`) or
+        ``vbi_jax.Metrics(window=...)`` (windowed metrics); see :mod:`vbi_jax.reduce`.
+      executor: the loop's layout (static; performance only).
+
+    Returns:
+      ``reducer.finalize``'s result, which carries the run's status.  Differentiable w.r.t. every
+      numeric leaf of ``crossing`` (and the reducer's) except the step counts.
+    """
+    c = _one_dtype(crossing)
+    system = build_system(c.vehicle, c.bridge, c.speed, c.n_modes, track=c.track, approach=c.approach)
+    loop = time_loop(c, system, executor)
+    actuator = actuator_of(c.controller)
+    dtype = jnp.result_type(c.dt)
+
+    def observe_block(records, ks):
+        return block(system, records, ks, c.dt, actuator)
+
+    sample = observe_block(jnp.zeros((1, loop.record_size), dtype), jnp.zeros((1,), jnp.int32))
+    ctx = Context(dt=c.dt, n_steps=c.n_steps, n_valid=c.n_valid, actuator=actuator, dtype=dtype, sample=sample)
+
+    def chunk_step(acc, index):
+        carry, state, status = acc
+        ks = index * loop.chunk + jnp.arange(loop.chunk)
+        carry, records = loop.run_chunk(carry, index)
+        samples = observe_block(records, ks)
+        valid = ks < c.n_valid
+        state, out = reducer.update(state, samples, valid, ctx)
+        return (carry, state, status.merge(first_failure(samples, ks, valid))), out
+
+    start = (loop.carry0, reducer.init(ctx), Status.ok())
+    if loop.n_chunks == 1:
+        (_, state, status), out = chunk_step(start, 0)
+        outs = jax.tree_util.tree_map(lambda a: a[None], out)
+    else:
+        (_, state, status), outs = jax.lax.scan(chunk_step, start, jnp.arange(loop.n_chunks))
+    return reducer.finalize(state, outs, status, ctx)
