@@ -79,12 +79,15 @@ def _driver(data, structure, method: Method, batched: bool, size: int) -> Driver
     return Driver(call, col, size, method)
 
 
-def _start(d: Driver, theta0, batched: bool, max_backoff: int):
+def _start(d: Driver, theta0, batched: bool, max_backoff: int, started: float):
     """Evaluate the start (a zero gradient makes the first step a pure evaluation), backing non-finite
-    members off towards smaller gains; returns the state, the evaluations and the back-offs."""
+    members off towards smaller gains; returns the state, the evaluations, the back-offs and the time
+    [s] from ``started`` to the end of the first call (the compilation and one evaluation)."""
     make = jax.vmap(lambda th: init_state(d.method, th)) if batched else (lambda th: init_state(d.method, th))
     backoffs = np.zeros(d.size, int)
     state = d.call(make(theta0), np.ones(d.size, bool))
+    jax.block_until_ready(state.value)
+    compile_time = time.perf_counter() - started
     evaluations = d.col(state.evaluations).copy()
     while True:
         bad = ~np.isfinite(d.col(state.value))
@@ -102,7 +105,7 @@ def _start(d: Driver, theta0, batched: bool, max_backoff: int):
                  else init_state(d.method, state.theta).opt_state)
     state = state._replace(opt_state=fresh_opt,
                            evaluations=jnp.asarray(evaluations if batched else evaluations[0], jnp.int32))
-    return state, evaluations, backoffs
+    return state, evaluations, backoffs, compile_time
 
 
 def run(theta0, data: problem.Data, structure: problem.Structure, method: Method, stopping: Stopping, *,
@@ -123,8 +126,7 @@ def run(theta0, data: problem.Data, structure: problem.Structure, method: Method
         template = strong(jax.vmap(lambda th: init_state(method, th))(theta0) if batched else init_state(method, theta0))
         done, state, hist, loop = ckpt.load(checkpoint.path, signature, template)
         return _iterate(d, state, stopping, callback, start, hist, loop, done, checkpoint, signature)
-    state, evaluations, backoffs = _start(d, theta0, batched, max_backoff)
-    compile_time = time.perf_counter() - start
+    state, evaluations, backoffs, compile_time = _start(d, theta0, batched, max_backoff, start)
     hist = {"cost": [np.exp(d.col(state.value))], "grad_norm": [np.linalg.norm(d.col(state.grad), axis=-1)],
             "theta": [d.col(state.theta)], "evaluations": [evaluations.copy()], "accepted": [np.ones(d.size, bool)]}
     best_theta, best_value = d.col(state.theta).copy(), d.col(state.value).copy()

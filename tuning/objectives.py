@@ -53,7 +53,7 @@ class Objective(NamedTuple):
     temperature: float = 0.1
 
     def __call__(self, metrics: dict):
-        """``J`` of one entry from its metrics (a dict of :class:`~vbi_jax.Metrics`' result)."""
+        """``J`` of one entry from its metrics (a dict of :class:`~vbi_jax.Metrics`' result), unpenalised."""
         return sum(weight * pooled(name, metrics[name]) for name, weight in self.terms)
 
     @property
@@ -103,10 +103,11 @@ def _checked(objective: Objective) -> Objective:
 def parse(spec, **options) -> Objective:
     """An :class:`Objective` from a name (``"rms_body_acc"``), a sum such as
     ``"rms_body_acc+1e-5*rms_force"``, a ``{name: weight}`` dict, or an :class:`Objective` (checked
-    again); ``options`` (``penalty``, ``reduction``, ``temperature``) for the first three."""
+    again); ``options`` (``penalty``, ``reduction``, ``temperature``) set those fields (over an
+    Objective's own)."""
     if isinstance(spec, Objective):
-        return weighted(dict(spec.terms), penalty=spec.penalty, reduction=spec.reduction,
-                        temperature=spec.temperature)
+        given = {"penalty": spec.penalty, "reduction": spec.reduction, "temperature": spec.temperature}
+        return weighted(dict(spec.terms), **{**given, **options})
     if isinstance(spec, dict):
         return weighted(spec, **options)
     if not isinstance(spec, str) or not spec.strip():

@@ -18,15 +18,15 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+from functools import partial
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 import vbi_jax as vj
-from vbi_jax.irregularity import TabulatedProfile, table_spacing, tabulate
-from vbi_jax.plan import check_model, check_track, default_duration, steps_for, travelled_range, window_interval
+from vbi_jax.plan import (check_model, check_track, check_window_samples, default_duration, steps_for, tabulate_all,
+                          travelled_range, window_interval)
 from vbi_jax.rollout import Crossing, Executor, rollout
 from vbi_jax.sweep import group_by_length
 
@@ -49,17 +49,21 @@ class Group(NamedTuple):
 
 class Data(NamedTuple):
     """Traced inputs of the cost: the controller template (its actuator included), the groups, ``dt``
-    [s] and the approach [m]."""
+    [s], the approach [m], and the objective's penalty weight and soft-max temperature (traced, so that
+    another value reuses the compiled step)."""
 
     template: Any
     groups: tuple
     dt: Any
     approach: Any = 0.0
+    penalty: Any = 0.0
+    temperature: Any = 0.1
 
 
 class Structure(NamedTuple):
-    """Static choices: gain space, objective, steps per group, batched flags, control period in steps,
-    modes, the loop's executor, body DOFs."""
+    """Static choices: gain space, objective (its terms and reduction; the penalty and temperature it
+    carries are the defaults: the values are :class:`Data`'s), steps per group, batched flags, control
+    period in steps, modes, the loop's executor, body DOFs."""
 
     space: GainSpace
     objective: Objective
@@ -103,9 +107,7 @@ def make_entries(scenarios, controller, speeds, run: vj.Run, tracks=None) -> tup
                 run_for = min(t1 + run.dt, default_duration(vehicle, bridge, speed, run.approach))
             n_steps = steps_for(run_for, run.dt)
             t1 = min(t1, (n_steps - 0.5) * run.dt)
-            if t1 < t0:
-                raise ValueError(f"window {run.window!r} selects no samples at speed {speed:g} m/s "
-                                 f"(the record ends at {(n_steps - 1) * run.dt:g} s)")
+            check_window_samples(run.window, t0, t1, n_steps, run.dt, speed)
             for k in track_ids:
                 entries.append(Entry(index, vehicle, bridge, float(speed), n_steps, (t0, t1), k))
     if tracks:
@@ -115,26 +117,6 @@ def make_entries(scenarios, controller, speeds, run: vj.Run, tracks=None) -> tup
         tables = tabulate_all(tracks, min(r[0] for r in ranges), max(r[1] for r in ranges))
         entries = [e._replace(track=tables[e.track_index]) for e in entries]
     return entries, every
-
-
-def tabulate_all(tracks, lo: float, hi: float) -> list:
-    """Every profile of ``tracks`` as a table on one grid over ``[lo, hi]`` [m] (so they stack); a
-    table given must cover the range and share the grid of the others."""
-    given = [t for t in tracks if isinstance(t, TabulatedProfile)]
-    if given:
-        if len(given) != len(tracks):
-            raise ValueError("tracks must be all Profiles or all TabulatedProfiles on one grid")
-        grids = {(float(t.origin), float(t.spacing), np.shape(t.values)) for t in given}
-        if len(grids) != 1:
-            raise ValueError("tracks: TabulatedProfiles must share one grid (origin, spacing, length)")
-        margin = 1e-9 * max(1.0, abs(lo), abs(hi))
-        for t in given:
-            if not t.covers(lo + margin, hi - margin):
-                raise ValueError(f"tracks: a table covers [{float(t.origin):g}, {float(t.stop):g}] m but the axles "
-                                 f"travel over [{lo:g}, {hi:g}] m")
-        return list(tracks)
-    spacing = table_spacing(*(t.wavenumber for t in tracks))
-    return [tabulate(t, lo, hi, spacing) for t in tracks]
 
 
 def group_entries(entries: list[Entry], groups: int) -> list[list[Entry]]:
@@ -160,8 +142,11 @@ def build(entries: list[Entry], grouped: list[list[Entry]], template, space: Gai
         batched.append(not one)
         n_steps.append(max(e.n_steps for e in members))
     data = Data(template=template, groups=tuple(groups), dt=jnp.asarray(float(run.dt)),
-                approach=jnp.asarray(float(run.approach)))
-    structure = Structure(space=space, objective=objective, n_steps=tuple(n_steps), batched=tuple(batched),
+                approach=jnp.asarray(float(run.approach)), penalty=jnp.asarray(objective.penalty),
+                temperature=jnp.asarray(objective.temperature))
+    static = objective._replace(penalty=Objective._field_defaults["penalty"],
+                                temperature=Objective._field_defaults["temperature"])
+    structure = Structure(space=space, objective=static, n_steps=tuple(n_steps), batched=tuple(batched),
                           control_every=control_every, n_modes=run.n_modes, executor=executor,
                           body_dofs=entries[0].vehicle.n_dofs)
     return data, structure
@@ -188,11 +173,9 @@ def entry_values(theta, data: Data, structure: Structure, names: tuple[str, ...]
     went non-finite or out of physical bounds is infeasible: an infinite objective, which the optimiser
     rejects (the iterate is kept) and the start's back-off shrinks the gains away from."""
     objective = structure.objective
-    wanted = tuple(dict.fromkeys(objective.names + tuple(names)))
-    m = entry_metrics(theta, data, structure, wanted)
-    pooled = {name: jax.vmap(lambda v, name=name: vj.metrics.pooled(name, v))(m[name]) for name in wanted}
-    j = sum(weight * pooled[name] for name, weight in objective.terms)
-    j = jnp.where(m["status"] == 0, j, jnp.inf)
+    m = entry_metrics(theta, data, structure, tuple(dict.fromkeys(objective.names + tuple(names))))
+    j = jnp.where(m["status"] == 0, jax.vmap(objective)(m), jnp.inf)
+    pooled = {n: jax.vmap(partial(vj.metrics.pooled, n))(m[n]) for n in ("force_excess",) + tuple(names)}
     return j, pooled["force_excess"], {n: pooled[n] for n in names}
 
 
@@ -204,12 +187,11 @@ def cost(theta, data: Data, structure: Structure):
     (∇J/J): a cost of 10⁻¹⁴ (a body held still) and one of 10²⁴ (a destabilised loop) are both well
     scaled, and the relative-improvement stop is a difference."""
     j, excess, _ = entry_values(theta, data, structure)
-    objective = structure.objective
-    per_entry = j * (1.0 + objective.penalty * excess)
+    per_entry = j * (1.0 + data.penalty * excess)
     tiny = jnp.finfo(per_entry.dtype).tiny
-    if objective.reduction == "mean":
+    if structure.objective.reduction == "mean":
         return jnp.log(jnp.mean(per_entry) + tiny)
-    tau = objective.temperature
+    tau = data.temperature
     return tau * (jax.nn.logsumexp(jnp.log(per_entry + tiny) / tau) - jnp.log(per_entry.shape[0]))
 
 

@@ -204,7 +204,7 @@ def prepare(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), obje
     grouped = problem.group_entries(entries, default_groups(len(entries)))
     optimizer = optimizer.resolved(space.size, FORWARD_MAX_PARAMETERS)
     # measured fastest: unroll 2 for forward mode (warm L-BFGS 0.59 s against 0.86 s), 1 for reverse
-    executor = FLAT._replace(unroll=2 if optimizer.gradient == "forward" else 1)
+    executor = FLAT.replace(unroll=2 if optimizer.gradient == "forward" else 1)
     data, structure = problem.build(entries, grouped, template, space, objective, run, every, executor)
     settings = Settings(run=run, speeds=speeds, objective=objective, actuator=template.actuator, space=space,
                         per_actuator=bool(gains.per_actuator), optimizer=optimizer, n_scenarios=len(scenarios),
@@ -226,7 +226,7 @@ def metrics_at(prepared: Prepared, theta) -> dict:
         row.update({n: float(terms[n][i]) for n in METRIC_NAMES})
         entries.append(row)
     entries.sort(key=lambda r: (r["scenario"], r["speed_m_s"], -1 if r["track"] is None else r["track"]))
-    objective = prepared.structure.objective
+    objective = prepared.settings.objective
     jj = np.asarray(j) * (1 + objective.penalty * np.asarray(excess))
     if objective.reduction == "mean":
         cost = float(np.mean(jj))

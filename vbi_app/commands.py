@@ -92,7 +92,8 @@ def simulate(args) -> int:
     crossing = vj.plan(vehicle, bridge, controller, speed=speed, run=run, track=track)  # every check, no compile
     out = io.ensure_dir(args.out)
     traj = vj.simulate(vehicle, bridge, controller, speed=speed, run=run, track=crossing.track)
-    peaks = vj.summary(traj)
+    window = None if run.window == "record" else vj.window_interval(run.window, vehicle, bridge, speed, run.approach)
+    peaks = vj.summary(traj, window)
     peaks["status"] = describe_status(traj.status, traj.failed_step, run.dt)
     params = dict(source, speed_kmh=speed / KMH, speed=speed, n_modes=run.n_modes, dt=run.dt,
                   duration=float(traj.t[-1] + run.dt), approach_m=run.approach)

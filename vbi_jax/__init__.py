@@ -19,7 +19,7 @@ from .actuator import Actuator
 from .controllers import PID, SMC, ControlContext, Passive, Skyhook, switching
 from .coupled import Kinematics
 # How a crossing runs: the options, the plan, the one time loop and its reducers
-from .plan import Run, crossing_window, default_duration, plan
+from .plan import Run, crossing_window, default_duration, plan, window_interval
 from .rollout import Crossing, Executor, rollout
 from .reduce import Both, History
 from .metrics import METRICS, Metrics, peak, rms, summary
@@ -47,7 +47,7 @@ __all__ = [
     "Actuator", "Passive", "PID", "SMC", "Skyhook", "ControlContext", "Kinematics", "switching",
     # how a crossing runs
     "Run", "plan", "Crossing", "Executor", "rollout", "History", "Both", "Metrics", "METRICS",
-    "default_duration", "crossing_window",
+    "default_duration", "crossing_window", "window_interval",
     # entry points and results
     "simulate", "Trajectory", "STATUS", "DivergedError", "sweep", "SweepResult", "Batch", "batch", "summary",
     "peak", "rms",

@@ -5,7 +5,7 @@ displacement and acceleration, the midspan deflection, the actuator forces, ever
 acceleration, the deck acceleration, the suspension strokes, the force limit's excess).  A *metric*
 (:data:`METRICS`) reduces one over a window ``(t0, t1)`` [s] (samples ``t0 <= t_k <= t1``):
 
-* ``peak`` — ``max |x|`` and its first instant ``t_<name>``;
+* ``peak`` — ``max |x|`` and its first instant ``t_<name>`` (the kinds: :data:`KINDS`);
 * ``rms`` — root mean square, optionally after a comfort weighting (:mod:`vbi_jax.comfort`; the
   filter runs from the record's start, then the window is applied), optionally scaled (Sperling's
   index, EN 12299's ``6 ×``);
@@ -16,7 +16,7 @@ loop, chunk by chunk, so memory does not grow with the number of steps.  Everyth
 it: :func:`summary` (plain floats of one trajectory), ``sweep``'s :class:`~vbi_jax.SweepResult` and the
 tuner's objective terms (:func:`pooled`: one number per metric, over actuators or cars too).
 
->>> METRICS["sperling_wz"].units, METRICS["max_force"].reduction
+>>> METRICS["sperling_wz"].units, METRICS["max_force"].kind
 ('-', 'peak')
 """
 
@@ -43,7 +43,7 @@ def deck_points(bridge, dtype):
 
 
 class Signal(NamedTuple):
-    """A per-sample quantity: ``of(block, ctx)`` → (B,) or (B, k) from a Trajectory block."""
+    """A per-sample quantity: ``of(samples, ctx)`` → (B,) or (B, k) from a Trajectory of B samples."""
 
     unit: str
     of: Callable
@@ -55,6 +55,8 @@ def _deck_acc(b: Trajectory, ctx: Context):
 
 
 def _stroke(b: Trajectory, ctx: Context):
+    if b.vehicle_disp.shape[1] == 0:  # no body, no suspension: nothing strokes
+        return jnp.zeros_like(b.primary_deflection)
     return jnp.concatenate([b.primary_deflection, b.secondary_deflection], axis=1)
 
 
@@ -77,15 +79,16 @@ SIGNALS = {
 }
 """The signals metrics are made of, by name."""
 
-REDUCTIONS = ("peak", "rms", "mean_square")
+KINDS = ("peak", "rms", "mean_square")
+"""How a metric reduces its signal over the window."""
 
 
 class Metric(NamedTuple):
-    """``reduction`` of ``signal`` over the window, after ``weighting`` (rms only), then ``scale``;
-    ``unit`` (default the signal's)."""
+    """``kind`` (:data:`KINDS`) of reduction of ``signal`` over the window, after ``weighting`` (rms only),
+    then ``scale``; ``unit`` (default the signal's)."""
 
     signal: str
-    reduction: str
+    kind: str
     weighting: str | None = None
     scale: Callable | None = None
     unit: str | None = None
@@ -119,7 +122,7 @@ METRICS = {
 }
 """Every metric by name (see the module docstring)."""
 
-PEAKS = tuple(name for name, m in METRICS.items() if m.reduction == "peak")
+PEAKS = tuple(name for name, m in METRICS.items() if m.kind == "peak")
 SUMMARY = tuple(name for name in METRICS if name != "force_excess")
 """The metrics of :func:`summary` and sweeps (``force_excess`` needs the force limit: a tuning penalty)."""
 
@@ -131,9 +134,9 @@ def pooled(name: str, value):
     value = jnp.asarray(value)
     if value.ndim == 0:
         return value
-    if m.reduction == "peak":
+    if m.kind == "peak":
         return jnp.max(value)
-    if m.reduction == "mean_square":
+    if m.kind == "mean_square":
         return jnp.mean(value)
     if m.scale is not None:
         raise ValueError(f"metric {name!r} is scaled per column and has no pooled value")
@@ -149,9 +152,10 @@ def masked_peak(values, t, mask):
 
 
 def masked_sum_squares(values, mask):
-    """``Σ values²`` over the samples where ``mask`` (T,) (per column)."""
-    w = mask.astype(values.dtype)
-    return jnp.sum((w if values.ndim == 1 else w[:, None]) * values**2, axis=0)
+    """``Σ values²`` over the samples where ``mask`` (T,) (per column); a non-finite value outside the
+    mask does not reach the sum."""
+    mask = mask if values.ndim == 1 else mask[:, None]
+    return jnp.sum(jnp.where(mask, values**2, 0.0), axis=0)
 
 
 def _window_mask(t, window):
@@ -189,17 +193,24 @@ def _key(m: Metric) -> str:
 @pytree_dataclass
 class Metrics:
     """The reducer of metrics ``names`` (of :data:`METRICS`) over ``window`` ``(t0, t1)`` [s] (a leaf:
-    one per entry of a batch; ``None``: every sample).  Its result is a dict: each metric's value
-    ((), or (k,) per column), ``t_<name>`` [s] for peaks, ``rms_window`` (2,) the interval actually
-    covered [s], ``status`` and ``failed_step`` (as :class:`~vbi_jax.Trajectory`'s)."""
+    one per entry of a batch; ``None``: every sample; :func:`vbi_jax.window_interval` turns a
+    :class:`~vbi_jax.Run` window into one).  Its result is a dict: each metric's value ((), or (k,) per
+    column), ``t_<name>`` [s] for peaks, ``rms_window`` (2,) the interval actually covered [s], ``status``
+    and ``failed_step`` (as :class:`~vbi_jax.Trajectory`'s)."""
 
     window: Any = None
     names: tuple = static_field(default=SUMMARY)
 
     def __post_init__(self) -> None:
+        if isinstance(self.names, str):
+            raise ValueError(f"Metrics.names must be a sequence of metric names, got {self.names!r}")
+        object.__setattr__(self, "names", tuple(self.names))
         unknown = [n for n in self.names if n not in METRICS]
         if unknown or not self.names:
             raise ValueError(f"metric names must be among {', '.join(METRICS)}; got {list(self.names)}")
+        if isinstance(self.window, str):
+            raise ValueError(f"Metrics.window is an interval (t0, t1) [s] or None, got {self.window!r}; "
+                             "vbi_jax.window_interval turns a Run window into one")
 
     def _metrics(self):
         return [METRICS[n] for n in self.names]
@@ -208,17 +219,17 @@ class Metrics:
         sample = ctx.sample
         shape = {m.signal: SIGNALS[m.signal].of(sample, ctx).shape[1:] for m in self._metrics()}
         peaks = {m.signal: (jnp.full(shape[m.signal], -jnp.inf, ctx.dtype), jnp.zeros(shape[m.signal], ctx.dtype))
-                 for m in self._metrics() if m.reduction == "peak"}
-        sums = {_key(m): jnp.zeros(shape[m.signal], ctx.dtype) for m in self._metrics() if m.reduction != "peak"}
+                 for m in self._metrics() if m.kind == "peak"}
+        sums = {_key(m): jnp.zeros(shape[m.signal], ctx.dtype) for m in self._metrics() if m.kind != "peak"}
         filters = {_key(m): jnp.zeros((len(comfort.analog_sections(m.weighting)), 2) + shape[m.signal], ctx.dtype)
                    for m in self._metrics() if m.weighting}
         return State(peaks, sums, filters, jnp.zeros((), ctx.dtype))
 
-    def update(self, state: State, block: Trajectory, valid, ctx: Context):
-        t = block.t
+    def update(self, state: State, samples: Trajectory, valid, ctx: Context):
+        t = samples.t
         lo, hi = (0.0, jnp.inf) if self.window is None else self.window
         inside = valid & (t >= lo) & (t <= hi)
-        values = {m.signal: SIGNALS[m.signal].of(block, ctx) for m in self._metrics()}
+        values = {m.signal: SIGNALS[m.signal].of(samples, ctx) for m in self._metrics()}
         weighted = {_key(m): (m.weighting, values[m.signal]) for m in self._metrics() if m.weighting}
         filtered, filters = comfort.run_filters({k: (comfort.digital_sections(w, ctx.dt), v)
                                                  for k, (w, v) in weighted.items()}, state.filters)
@@ -234,11 +245,11 @@ class Metrics:
     def finalize(self, state: State, outs, status: Status, ctx: Context) -> dict:
         out = {}
         for name, m in zip(self.names, self._metrics()):
-            if m.reduction == "peak":
+            if m.kind == "peak":
                 out[name], out[f"t_{name}"] = state.peaks[m.signal]
                 continue
             mean_square = state.sums[_key(m)] / state.count
-            value = jnp.sqrt(mean_square) if m.reduction == "rms" else mean_square
+            value = jnp.sqrt(mean_square) if m.kind == "rms" else mean_square
             out[name] = value if m.scale is None else m.scale(value)
         lo, hi = (0.0, jnp.inf) if self.window is None else self.window
         t_last = (jnp.asarray(ctx.n_valid, ctx.dtype) - 1) * ctx.dt

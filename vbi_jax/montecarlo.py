@@ -9,6 +9,8 @@ percentiles.  The samples are reproducible: sample ``i`` uses seed ``seed + i``.
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
 from typing import NamedTuple
 
 import numpy as np
@@ -19,6 +21,8 @@ from .metrics import METRICS, pooled
 from .plan import Run
 from .sweep import SweepResult, batch, sweep
 from .validate import check_int
+
+RUN_FIELDS = tuple(f.name for f in dataclasses.fields(Run))
 
 SUMMARISED = ("max_body_disp", "max_body_acc", "max_midspan", "max_force", "rms_body_disp", "rms_body_acc",
               "rms_body_acc_wk", "rms_body_acc_wb", "sperling_wz", "en12299_nz")
@@ -67,6 +71,19 @@ def samples_of(result: SweepResult) -> dict:
             for name in SUMMARISED}
 
 
+def check_spectrum_options(spectrum: str, options: dict) -> None:
+    """``options`` must be keywords of :func:`vbi_jax.irregularity.sample` or of the spectrum's function
+    (run options belong in a :class:`~vbi_jax.Run`)."""
+    if spectrum not in ir.SPECTRA:
+        raise ValueError(f"spectrum must be one of {sorted(ir.SPECTRA)}, got {spectrum!r}")
+    accepted = {"band", "n_components"} | {p for p in inspect.signature(ir.SPECTRA[spectrum]).parameters if p != "omega"}
+    unknown = sorted(set(options) - accepted)
+    if unknown:
+        hint = " (run options go in run=vbi_jax.Run(...))" if set(unknown) & set(RUN_FIELDS) else ""
+        raise ValueError(f"rough_track: unknown option{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}{hint}; "
+                         f"the {spectrum!r} spectrum takes {', '.join(sorted(accepted))}")
+
+
 def profiles(spectrum: str = "german", n_samples: int = 16, seed: int = 0, **kwargs) -> list:
     """``n_samples`` seeded profiles (seeds ``seed … seed + n_samples − 1``) of :func:`vbi_jax.irregularity.sample`."""
     n_samples = check_int("n_samples", n_samples, lower=1, upper=100_000)
@@ -98,6 +115,9 @@ def rough_track(vehicle, bridge, controller=None, speed=None, *, spectrum: str =
     qs = tuple(float(q) for q in np.atleast_1d(percentiles))
     if not all(0.0 <= q <= 100.0 for q in qs):
         raise ValueError(f"percentiles must lie in [0, 100], got {list(qs)}")
+    if not isinstance(run, Run):
+        raise ValueError(f"run must be a vbi_jax.Run, got {type(run).__name__}")
+    check_spectrum_options(spectrum, spectrum_kwargs)
     tracks = profiles(spectrum, n_samples, seed, **spectrum_kwargs)
     result = sweep(vehicle, bridge, controller, np.full(len(tracks), float(speed)), run=run, track=batch(tracks),
                    progress=progress)

@@ -125,6 +125,22 @@ def window_interval(window, vehicle, bridge: Bridge, speed, approach: float = 0.
     return tuple(window)
 
 
+def window_has_samples(t0: float, t1: float, n_steps: int, dt: float) -> bool:
+    """Whether some sample ``t_k = k·dt`` (0 ≤ k < ``n_steps``, computed as the rollout does) lies in
+    ``[t0, t1]``."""
+    if t1 - t0 > 2 * dt:
+        return t0 <= (n_steps - 1) * dt and t1 >= 0.0
+    k0 = int(np.floor(t0 / dt)) - 1
+    return any(t0 <= k * dt <= t1 for k in range(max(k0, 0), min(k0 + 4, n_steps)))
+
+
+def check_window_samples(window, t0: float, t1: float, n_steps: int, dt: float, speed) -> None:
+    """``ValueError`` unless the window ``(t0, t1)`` of a crossing at ``speed`` holds a sample."""
+    if not window_has_samples(t0, t1, n_steps, dt):
+        raise ValueError(f"window {window!r} selects no samples at speed {float(speed):g} m/s (samples every "
+                         f"{dt:g} s, the record ends at {(n_steps - 1) * dt:g} s)")
+
+
 def travelled_range(vehicle, speed, n_steps: int, dt, approach: float = 0.0) -> tuple[float, float]:
     """The stretch of rail ``[ξ_min, ξ_max]`` [m] under any axle during ``n_steps`` steps (every RK4 stage
     included), in the span's coordinate (0 at the left support)."""
@@ -284,13 +300,32 @@ def prepare_track(track, span: tuple[float, float] | None, batched: bool = False
     return track
 
 
+def tabulate_all(tracks, lo: float, hi: float) -> list:
+    """Every profile of ``tracks`` as a table on one grid over ``[lo, hi]`` [m] (so they stack); a
+    table given must cover the range and share the grid of the others."""
+    given = [t for t in tracks if isinstance(t, TabulatedProfile)]
+    if given:
+        if len(given) != len(tracks):
+            raise ValueError("tracks must be all Profiles or all TabulatedProfiles on one grid")
+        grids = {(float(t.origin), float(t.spacing), np.shape(t.values)) for t in given}
+        if len(grids) != 1:
+            raise ValueError("tracks: TabulatedProfiles must share one grid (origin, spacing, length)")
+        margin = 1e-9 * max(1.0, abs(lo), abs(hi))
+        for t in given:
+            if not t.covers(lo + margin, hi - margin):
+                raise ValueError(f"tracks: a table covers [{float(t.origin):g}, {float(t.stop):g}] m but the axles "
+                                 f"travel over [{lo:g}, {hi:g}] m")
+        return list(tracks)
+    spacing = table_spacing(*(t.wavenumber for t in tracks))
+    return [tabulate(t, lo, hi, spacing) for t in tracks]
+
+
 def tabulate_batch(profiles, lo: float, hi: float):
-    """Tabulate a batch of Profiles (every leaf with a leading axis) on one shared grid; the result's
-    leaves all keep the leading axis (``origin`` and ``spacing`` repeated)."""
-    spacing = table_spacing(profiles.wavenumber)
+    """:func:`tabulate_all` of a batch of Profiles (every leaf with a leading axis); the result's leaves
+    all keep the leading axis (``origin`` and ``spacing`` repeated)."""
     n = np.shape(profiles.amplitude)[0]
-    tables = [tabulate(Profile(*(jnp.broadcast_to(jnp.asarray(getattr(profiles, f)), (n,) + np.shape(
-        getattr(profiles, f))[1:])[i] for f in Profile._fields)), lo, hi, spacing) for i in range(n)]
+    tables = tabulate_all([Profile(*(jnp.broadcast_to(jnp.asarray(getattr(profiles, f)), (n,) + np.shape(
+        getattr(profiles, f))[1:])[i] for f in Profile._fields)) for i in range(n)], lo, hi)
     return TabulatedProfile(jnp.stack([t.values for t in tables]), np.full(n, tables[0].origin),
                             np.full(n, tables[0].spacing))
 

@@ -9,8 +9,8 @@ and the accelerations evaluated there with that step's force.
 The loop runs in chunks of steps.  Everything that depends on time but not on the state (the mode
 shapes at the axles, the beam's inverse mass matrix) is tabulated for a chunk at once, outside the
 loop, and the loop records only the state, the force and the demand per step; after each chunk the
-records become a :class:`~vbi_jax.Trajectory` block (:func:`vbi_jax.trajectory.block`) that the
-*reducer* (:mod:`vbi_jax.reduce`) keeps or reduces.  So ``rollout(crossing, History())`` is the
+records become a :class:`~vbi_jax.Trajectory` of that chunk's samples
+(:func:`vbi_jax.trajectory.from_records`) that the *reducer* (:mod:`vbi_jax.reduce`) keeps or reduces.  So ``rollout(crossing, History())`` is the
 trajectory, ``rollout(crossing, Metrics(window=...))`` its windowed metrics in memory independent of
 the number of steps, and the run's status comes with either.
 
@@ -20,6 +20,7 @@ tuner choose it by measurement).
 
 from __future__ import annotations
 
+import dataclasses
 from functools import partial
 from typing import Any, NamedTuple
 
@@ -32,7 +33,8 @@ from .coupled import build_system, geometry_fast, observe, pack_geometry, unpack
 from .integrate import rk4
 from .pytree import pytree_dataclass, static_field
 from .reduce import Context
-from .trajectory import Status, block, first_failure
+from .trajectory import Status, first_failure, from_records
+from .validate import check_int
 
 CHUNK_ELEMENTS = 1 << 22
 """Bound on the tabulated geometry held at once (elements; 32 MiB in float64)."""
@@ -43,8 +45,10 @@ touch is at most this many bytes (or the body has at most 8 kernels); otherwise 
 executor, at about 87 ns per kernel on this project's CPU against 5 ns (``vbi-jax bench``'s profile)."""
 
 
-class Executor(NamedTuple):
-    """How the time loop is laid out; results do not depend on it beyond rounding.
+@dataclasses.dataclass(frozen=True)
+class Executor:
+    """How the time loop is laid out; results do not depend on it beyond rounding (hashable: a static
+    argument, validated on construction).
 
     ``block``: steps per block of the loop, each block an inner ``scan`` whose buffers fit XLA CPU's
     sequential executor (:func:`block_size`); ``None`` chooses by size (2 for the paper case, 1.25×
@@ -58,6 +62,19 @@ class Executor(NamedTuple):
     unroll: int = 2
     chunk: int | None = None
     remat: bool = True
+
+    def __post_init__(self) -> None:
+        if self.block is not None:
+            object.__setattr__(self, "block", check_int("Executor.block", self.block, lower=1, upper=64))
+        object.__setattr__(self, "unroll", check_int("Executor.unroll", self.unroll, lower=1, upper=1024))
+        if self.chunk is not None:
+            object.__setattr__(self, "chunk", check_int("Executor.chunk", self.chunk, lower=1))
+        if not isinstance(self.remat, bool):
+            raise ValueError(f"Executor.remat must be True or False, got {self.remat!r}")
+
+    def replace(self, **changes) -> "Executor":
+        """A copy with ``changes`` (validated again)."""
+        return dataclasses.replace(self, **changes)
 
 
 FLAT = Executor(block=1)
@@ -98,6 +115,14 @@ def block_size(record_size: int, stage_size: int, itemsize: int) -> int:
     while k > 1 and k * max(record_size, stage_size) * itemsize > SEQUENTIAL_BUFFER_BYTES:
         k //= 2
     return k
+
+
+def stage_size(n_axles: int, n_modes: int, rail: bool) -> int:
+    """Values tabulated per RK4 stage and step: per axle the mode shapes, their slopes and the on-span flag
+    (and the rail's height, slope and curvature on rough track), and the Woodbury weights (m × m) or the
+    beam's inverse mass matrix (n × n), whichever :func:`vbi_jax.coupled.direct_inverse` chooses."""
+    m = n_axles
+    return m * (2 * n_modes + 1 + (3 if rail else 0)) + (m * m if m <= n_modes else n_modes**2)
 
 
 def cast_floats(tree, dtype):
@@ -150,12 +175,11 @@ def time_loop(c: Crossing, system, executor: Executor) -> Loop:
         rows = pack_geometry(jax.vmap(lambda tt: geometry_fast(system, tt))(t.reshape(-1)))
         return jax.tree_util.tree_map(lambda a: a.reshape(t.shape + a.shape[1:]), rows)
 
-    # per stage: m rows of phi | dphi | on [| rail], and the m × m Woodbury weights or the n × n inverse
-    stage_size = m * (2 * n_modes + 1 + (3 if rail else 0)) + (m * m if m <= n_modes else n_modes**2)
-    chunk = executor.chunk or max(1, min(n_steps, CHUNK_ELEMENTS // (2 * stage_size)))
+    per_stage = stage_size(m, n_modes, rail)
+    chunk = executor.chunk if executor.chunk is not None else max(1, min(n_steps, CHUNK_ELEMENTS // (2 * per_stage)))
     chunk = min(chunk, n_steps)
     record_size = system.n_state + 2 * nu
-    inner = block_size(record_size, stage_size, jnp.dtype(dtype).itemsize) if executor.block is None else executor.block
+    inner = block_size(record_size, per_stage, jnp.dtype(dtype).itemsize) if executor.block is None else executor.block
     chunk = -(-chunk // inner) * inner  # whole blocks: the few steps past n_steps are computed and dropped
 
     def body(carry, row):
@@ -173,7 +197,7 @@ def time_loop(c: Crossing, system, executor: Executor) -> Loop:
         f0, f_mid, f_end = (applied + (force0 - applied) * decay[i] for i in range(3))
         x_next = step_rk4(x, dt, ((g0, f0), (g_mid, f_mid), (g_end, f_end)))
         # Record only the state, the force and the raw demand (one small write per step); everything
-        # derived from them is evaluated after the chunk, vectorised (trajectory.block).
+        # derived from them is evaluated after the chunk, vectorised (trajectory.from_records).
         return (x_next, f_end, demand, cstate, stage(1), k + 1), jnp.concatenate([x, f0, demand])
 
     # Rematerialise each step in the backward pass: reverse mode then stores only the carry per step.
@@ -224,17 +248,17 @@ def rollout(crossing: Crossing, reducer, executor: Executor = Executor()):
     actuator = actuator_of(c.controller)
     dtype = jnp.result_type(c.dt)
 
-    def observe_block(records, ks):
-        return block(system, records, ks, c.dt, actuator)
+    def to_samples(records, ks):
+        return from_records(system, records, ks, c.dt, actuator)
 
-    sample = observe_block(jnp.zeros((1, loop.record_size), dtype), jnp.zeros((1,), jnp.int32))
+    sample = to_samples(jnp.zeros((1, loop.record_size), dtype), jnp.zeros((1,), jnp.int32))
     ctx = Context(dt=c.dt, n_steps=c.n_steps, n_valid=c.n_valid, actuator=actuator, dtype=dtype, sample=sample)
 
     def chunk_step(acc, index):
         carry, state, status = acc
         ks = index * loop.chunk + jnp.arange(loop.chunk)
         carry, records = loop.run_chunk(carry, index)
-        samples = observe_block(records, ks)
+        samples = to_samples(records, ks)
         valid = ks < c.n_valid
         state, out = reducer.update(state, samples, valid, ctx)
         return (carry, state, status.merge(first_failure(samples, ks, valid))), out

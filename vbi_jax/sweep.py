@@ -38,10 +38,11 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import controllers as ctl
 from .metrics import PEAKS, SUMMARY, Metrics
-from .plan import Run, check_model, default_duration, prepare_track, steps_for, travelled_range, window_interval
+from .plan import (Run, check_model, check_window_samples, default_duration, prepare_track, steps_for,
+                   travelled_range, window_interval)
 from .progress import Progress
 from .reduce import Both, History
-from .rollout import FLAT, Crossing, rollout
+from .rollout import FLAT, Crossing, rollout, stage_size
 from .trajectory import Trajectory, describe_status
 from .validate import check_int, check_positive
 
@@ -137,8 +138,9 @@ METRIC_FIELDS = SUMMARY + tuple(f"t_{name}" for name in PEAKS)
 
 
 def default_groups(n_entries: int) -> int:
-    """Groups of entries of similar length when none are asked for: one up to 16 entries, else 4."""
-    return 1 if n_entries <= 16 else 4
+    """Groups of entries of similar length when none are asked for: one up to 8 entries, else 4 (the
+    compilations a group costs against the padded steps it saves, measured on the tuner's problems)."""
+    return 1 if n_entries <= 8 else 4
 
 
 def group_by_length(n_steps, groups: int) -> list[np.ndarray]:
@@ -226,6 +228,7 @@ def plan_entries(vehicle, bridge, controller, speeds, run: Run, track) -> Plan:
         d = default_duration(v, b, speeds[i], run.approach) if run.duration is None else run.duration
         n_valid[i] = steps_for(d, run.dt)
         windows[i] = window_interval(run.window, v, b, speeds[i], run.approach)
+        check_window_samples(run.window, *windows[i], int(n_valid[i]), run.dt, speeds[i])
     # One table for every entry: it covers the rail every entry's axles travel (each vehicle's rear axle
     # at the start, each entry's front axle at its end; the padded steps past an entry's end are masked).
     ranges = [travelled_range(_item(vehicle, i), speeds[i], int(n_valid[i]), run.dt, run.approach) for i in range(n)]
@@ -254,9 +257,7 @@ def _chunk_steps(vehicle, n_modes: int, rail: bool, n_steps: int, b_size: int) -
     """Steps tabulated at once so that one chunk of ``b_size`` entries stays within
     :data:`SWEEP_MEMORY_ELEMENTS` (an estimate of the per-step working set)."""
     m, n_dofs = vehicle.n_axles, vehicle.n_dofs
-    inverse = m * m if m <= n_modes else n_modes * n_modes  # Woodbury weights or the direct inverse
-    per_step = (3 * (m * (2 * n_modes + 1 + (3 if rail else 0)) + inverse)
-                + 3 * (4 + 2 * n_dofs + 2 * n_modes + 4 * m) + 40)
+    per_step = 3 * stage_size(m, n_modes, rail) + 3 * (4 + 2 * n_dofs + 2 * n_modes + 4 * m) + 40
     return max(64, min(n_steps, SWEEP_MEMORY_ELEMENTS // (b_size * per_step)))
 
 
@@ -275,7 +276,7 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, run: Run = Run(), tr
         samples (:func:`vbi_jax.montecarlo.rough_track` reports their mean and percentiles).
       histories: also return every entry's full :class:`~vbi_jax.Trajectory`.
       groups: sort entries by length and split them into this many groups, each run with its own
-        number of steps (one compilation each); ``None``: :func:`default_groups`.
+        number of steps (one compilation each); ``None``: :func:`default_groups` (one with ``histories``).
       batch_size: entries per compiled chunk (default: all, up to 256); memory only.
       progress: ``True``/``False`` force the progress line on/off; ``None`` shows it after 2 s.
       devices: devices to shard the batch over (default ``jax.devices()``); one device = no sharding.
@@ -290,7 +291,9 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, run: Run = Run(), tr
         raise ValueError(f"run must be a vbi_jax.Run, got {type(run).__name__}")
     p = plan_entries(vehicle, bridge, controller, speeds, run, track)
     n = p.speeds.size
-    groups = default_groups(n) if groups is None else check_int("groups", groups, lower=1)
+    if groups is None:  # with histories every group runs the longest entry's steps: one group is enough
+        groups = 1 if histories else default_groups(n)
+    groups = check_int("groups", groups, lower=1)
     batch_size = check_int("batch_size", min(n, DEFAULT_BATCH_SIZE) if batch_size is None else batch_size, lower=1)
     devices = list(jax.devices() if devices is None else devices)
     if not devices:
@@ -305,7 +308,7 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, run: Run = Run(), tr
         b_size = min(batch_size, len(gidx))
         if mesh is not None:
             b_size = -(-b_size // len(devices)) * len(devices)
-        executor = FLAT._replace(chunk=_chunk_steps(_item(vehicle, 0), run.n_modes, p.track is not None, n_steps,
+        executor = FLAT.replace(chunk=_chunk_steps(_item(vehicle, 0), run.n_modes, p.track is not None, n_steps,
                                                     b_size))
         for start in range(0, len(gidx), b_size):
             idx = gidx[start:start + b_size]

@@ -1,10 +1,10 @@
 """What a rollout records: the :class:`Trajectory` of a crossing and the run's :class:`Status`.
 
 The time loop stores three things per step (the state, the applied force and the raw demand);
-:func:`block` turns a block of such records into a :class:`Trajectory` of those samples, computing
-everything derived from them (accelerations, contact forces, deflections, the wheels) vectorised over
-the block.  Reducers (:mod:`vbi_jax.reduce`, :mod:`vbi_jax.metrics`) see these blocks one at a time;
-the history reducer stacks them into the trajectory ``simulate`` returns.
+:func:`from_records` turns a chunk of such records into a :class:`Trajectory` of those samples,
+computing everything derived from them (accelerations, contact forces, deflections, the wheels)
+vectorised over the chunk.  Reducers (:mod:`vbi_jax.reduce`, :mod:`vbi_jax.metrics`) see these chunks
+of samples one at a time; the history reducer stacks them into the trajectory ``simulate`` returns.
 
 A run's status (:data:`STATUS`) says whether it stayed finite and within physical bounds, and where
 it first did not.
@@ -174,7 +174,7 @@ def lead_body(plant, vehicle_values, slot: int):
     return vehicle_values[..., i] if i >= 0 else jnp.zeros(vehicle_values.shape[:-1], vehicle_values.dtype)
 
 
-def block(system: CoupledSystem, records, ks, dt, actuator) -> Trajectory:
+def from_records(system: CoupledSystem, records, ks, dt, actuator) -> Trajectory:
     """The :class:`Trajectory` of the samples ``ks`` (B,) from their records (B, n_state + 2 n_u): the
     state, the applied force and the raw demand at each sample's start.  The step-start geometry is
     recomputed here (vectorised) rather than kept from the loop: measured, keeping it was slower."""
@@ -195,7 +195,7 @@ def block(system: CoupledSystem, records, ks, dt, actuator) -> Trajectory:
         midspan=deflection(bridge, q, jnp.asarray([bridge.L / 2], records.dtype))[:, 0], vehicle_disp=r,
         vehicle_vel=rd, vehicle_acc=rdd, car_disp=car_signals(plant, r), car_acc=car_signals(plant, rdd),
         primary_deflection=ev.primary_deflection, secondary_deflection=ev.secondary_deflection, bridge=bridge,
-        status=None, failed_step=None)  # a block's status is the rollout's to reduce
+        status=None, failed_step=None)  # a chunk's status is the rollout's to reduce
 
 
 def failure_codes(traj: Trajectory):

@@ -174,5 +174,9 @@ def _readme(rows, front, ref, dt, quick) -> str:
               "suspension model the switching gain and the surface slope matter, and the tuned values are "
               "meaningful.",
               "* Robust tuning starts from the single-speed gains, so its 'start' column is those gains "
-              "evaluated over the speed set: the improvement is what robustness buys over the speed range.", ""]
+              "evaluated over the speed set: the improvement is what robustness buys over the speed range.",
+              "* Skyhook and lag-free PID with a 1 kN limit: near c_sky (or Kd) ≈ 1.3–1.5·10⁷ N·s/m the sampled loop "
+              "approaches instability and the cost has a cliff, with a local minimum on either side of it "
+              "(~4.3·10⁻⁴ m/s² below, ~1.4·10⁻² m/s² above). Which one L-BFGS ends in depends on the first line "
+              "search, i.e. on rounding: these optima are artefacts of the ideal plant, not designs.", ""]
     return "\n".join(lines)

@@ -107,7 +107,7 @@ def write_tune(result, out, vehicle, bridge, *, reference=None, label: str = "tu
     s = settings.to_json()
     speed = s["speeds_m_s"][0]
     paths = []
-    run = vj.Run(dt=settings.run.dt, n_modes=settings.run.n_modes)
+    run = settings.run.replace(window="record")  # the figures and the first speed's summary: the whole record
     before, after = (vj.simulate(vehicle, bridge, c, speed=speed, run=run) for c in (result.start, result.controller))
     payload = result.to_json()
     payload["at_first_speed"] = {"start": vj.summary(before), "tuned": vj.summary(after)}
