@@ -97,6 +97,10 @@ API = [
      ("Optimizer.max_steps", "0", "[1, 100000]")),
     ("negative penalty", lambda: tuning.parse("rms_body_acc", penalty=-1.0), ("Objective.penalty", "-1.0", ">= 0")),
     ("unknown metric name", lambda: vj.Metrics(names=("max_speed",)), ("metric names", "max_speed", "max_body_acc")),
+    ("negative constraint limit", lambda: tuning.tune(BOGIE, BRIDGE, pid(), speeds=80.0, constraints={"max_stroke": -0.02}),
+     ("max_stroke", "-0.02", "> 0 [m]")),
+    ("unknown constraint", lambda: tuning.tune(BOGIE, BRIDGE, pid(), speeds=80.0, constraints={"stroke": 0.02}),
+     ("constraint 'stroke'", "max_stroke")),
 ]
 
 CONFIGS = [
@@ -122,6 +126,8 @@ CLI = [
      ("/no/such/scenario.toml", "does not exist", "config file")),
     ("CLI: tune with zero force limit", ["tune", "--force-limit", "0"], ("--force-limit", "0", "(0, inf)")),
     ("CLI: resume without checkpoint", ["tune", "--resume"], ("--resume", "no checkpoint", "checkpoint.npz")),
+    ("CLI: constraint without a limit", ["tune", "--constraint", "max_force"], ("--constraint", "METRIC=LIMIT", "max_force")),
+    ("CLI: constraint with a zero limit", ["tune", "--constraint", "max_force=0"], ("max_force", "> 0 [N]")),
 ]
 
 

@@ -52,7 +52,11 @@ def _defined(traj, window, actuator):
     limit = np.inf if actuator.force_limit is None else actuator.force_limit
     excess = np.maximum(np.abs(np.asarray(traj.raw_demand)) - limit, 0) / limit
     wb = rms(comfort.weight(traj.body_acc, dt, "Wb"))
-    return {"max_body_disp": peak(traj.body_disp), "max_body_acc": peak(traj.body_acc), "max_midspan": peak(traj.midspan),
+    dq = np.asarray(traj.wheel_load_ratio)
+    power = np.asarray(traj.actuator_power)
+    return {"max_wheel_load": peak(dq), "max_wheel_unloading": np.max(np.maximum(-dq[sel], 0), axis=0),
+            "max_power": peak(power), "mean_power": np.mean(np.maximum(power[sel], 0), axis=0), "rms_stroke": rms(stroke),
+            "max_body_disp": peak(traj.body_disp), "max_body_acc": peak(traj.body_acc), "max_midspan": peak(traj.midspan),
             "max_force": peak(traj.force), "max_car_acc": peak(traj.car_acc), "max_deck_acc": peak(deck),
             "max_stroke": peak(stroke), "rms_body_disp": rms(traj.body_disp), "rms_body_acc": rms(traj.body_acc),
             "rms_body_acc_wk": rms(comfort.weight(traj.body_acc, dt, "Wk")), "rms_body_acc_wb": wb,
@@ -121,6 +125,56 @@ def test_a_vehicle_without_a_body_has_no_stroke():
     crossing = vj.plan(vj.moving_force(1e5), vj.paper_bridge(), speed=SPEED, run=vj.Run(duration=0.5))
     m = vj.rollout(crossing, vj.Metrics(names=("max_stroke", "max_midspan")))
     assert float(np.max(m["max_stroke"])) == 0.0 and float(m["max_midspan"]) > 0
+
+
+def _away_from_the_supports(traj, dt_steps=2):
+    """Samples whose neighbours see no axle cross a support (the wheel's path has a kink there)."""
+    x, L = np.asarray(traj.axle_position), float(traj.bridge.L)
+    inside = (x >= 0) & (x <= L)
+    change = np.any(inside[1:] != inside[:-1], axis=1)
+    bad = np.zeros(x.shape[0], bool)
+    for k in np.flatnonzero(change):
+        bad[max(0, k - dt_steps):k + dt_steps + 2] = True
+    return ~bad
+
+
+@pytest.mark.parametrize("actuation", ["primary", "secondary"])
+def test_actuator_power_is_force_times_the_stroke_rate(actuation):
+    # P_j = U_j · d(stroke_j)/dt: the stroke's rate from a fourth-order central difference of the recorded
+    # deflections (error ~(ω dt)⁴/30: 3e-7 of a 100 Hz wheel-hop component at dt = 1e-4 s; the tolerance,
+    # 1e-5 of the peak power, leaves room for the RK4 samples' own error), away from the samples where an
+    # axle crosses a support (the wheel's path has a kink there, so the difference is not a derivative)
+    car = vj.zeng2014_trailer_car(actuation)
+    pid = vj.PID(2e5, 1e4, 5e4, vj.Actuator(force_limit=500.0, tau=2e-3))
+    rough = vj.irregularity.sine(1e-3, 5.0)
+    tr = vj.simulate(car, vj.zeng2014_bridge(0.01), pid, speed=70.0, run=vj.Run(dt=1e-4, duration=0.9), track=rough)
+    dt = 1e-4
+    d = np.asarray(tr.primary_deflection if actuation == "primary" else tr.secondary_deflection)
+    rate = (d[:-4] - 8 * d[1:-3] + 8 * d[3:-1] - d[4:]) / (12 * dt)
+    power = np.asarray(tr.actuator_power)[2:-2]
+    keep = _away_from_the_supports(tr, 3)[2:-2]
+    scale = np.max(np.abs(power))
+    assert scale > 0.1  # the actuators work [W]
+    np.testing.assert_allclose(power[keep], np.asarray(tr.force)[2:-2][keep] * rate[keep], rtol=0, atol=1e-5 * scale)
+    assert float(np.max(np.abs(vj.simulate(car, vj.zeng2014_bridge(0.01), speed=70.0,
+                                           run=vj.Run(dt=1e-4, duration=0.3)).actuator_power))) == 0.0  # passive
+
+
+def test_the_wheel_loads_obey_the_vehicles_momentum_balance():
+    # Σ_j (R_j − P_j) = Σ_bodies m r̈ (bounce) + Σ_j m_w z̈_j: Newton's second law for the whole vehicle,
+    # vertical, with the static loads carrying its weight (P = R/(1 + ΔQ/Q) must be constant).  Rounding only.
+    v = vj.paper_bogie()
+    tr = vj.simulate(v, vj.paper_bridge(), vj.paper_pid(actuator=vj.Actuator(force_limit=1e3, tau=5e-3)),
+                     speed=SPEED, track=vj.irregularity.sine(5e-4, 3.0))
+    R, ratio = np.asarray(tr.contact_force), np.asarray(tr.wheel_load_ratio)
+    P = R / (1 + ratio)
+    np.testing.assert_allclose(P, np.broadcast_to(P[0], P.shape), rtol=1e-12)
+    assert float(np.sum(P[0])) == pytest.approx((v.body_mass + float(np.sum(v.wheel_mass))) * 9.81, rel=1e-12)
+    lhs = np.sum(R - P, axis=1)
+    rhs = v.body_mass * np.asarray(tr.body_acc) + np.sum(np.asarray(v.wheel_mass) * np.asarray(tr.wheel_acc), axis=1)
+    np.testing.assert_allclose(lhs, rhs, rtol=0, atol=1e-10 * np.max(np.abs(lhs)))
+    s = vj.summary(tr)
+    assert max(s["max_wheel_unloading"]) <= max(s["max_wheel_load"]) and max(s["max_wheel_unloading"]) > 0
 
 
 @pytest.mark.parametrize("make, match", [

@@ -12,6 +12,7 @@ gains, bounds, per actuator), :class:`Optimizer`, :class:`Checkpoint` and the ob
 
 from . import objectives
 from .checkpoint import Checkpoint
+from .constraints import Constraints
 from .gains import Gains, GainSpace, default_gains, gain_space
 from .objectives import Objective, parse, weighted
 from .optimize import Optimizer
@@ -19,6 +20,6 @@ from .pareto import ParetoResult, pareto
 from .problem import scenario_grid
 from .tuner import Settings, TuneResult, tune
 
-__all__ = ["tune", "TuneResult", "Settings", "pareto", "ParetoResult", "Gains", "Optimizer", "Checkpoint",
+__all__ = ["tune", "TuneResult", "Settings", "Constraints", "pareto", "ParetoResult", "Gains", "Optimizer", "Checkpoint",
            "objectives", "Objective", "parse", "weighted", "GainSpace", "gain_space", "default_gains",
            "scenario_grid"]

@@ -23,6 +23,13 @@ from . import problem
 from .optimize import Method, compiled_batched_step, compiled_step, init_state, strong, tree_where
 
 
+def costs(log_values):
+    """The costs from the log-costs the step works on (an overflow, e.g. a constraint's steep penalty
+    far outside its limit, is ``inf`` without a warning)."""
+    with np.errstate(over="ignore"):
+        return np.exp(log_values)
+
+
 class Outcome(NamedTuple):
     """What :func:`run` returns (leading axis B for a batch of problems).
 
@@ -127,14 +134,14 @@ def run(theta0, data: problem.Data, structure: problem.Structure, method: Method
         done, state, hist, loop = ckpt.load(checkpoint.path, signature, template)
         return _iterate(d, state, stopping, callback, start, hist, loop, done, checkpoint, signature)
     state, evaluations, backoffs, compile_time = _start(d, theta0, batched, max_backoff, start)
-    hist = {"cost": [np.exp(d.col(state.value))], "grad_norm": [np.linalg.norm(d.col(state.grad), axis=-1)],
+    hist = {"cost": [costs(d.col(state.value))], "grad_norm": [np.linalg.norm(d.col(state.grad), axis=-1)],
             "theta": [d.col(state.theta)], "evaluations": [evaluations.copy()], "accepted": [np.ones(d.size, bool)]}
     best_theta, best_value = d.col(state.theta).copy(), d.col(state.value).copy()
     loop = {"best_theta": best_theta, "best_value": best_value, "status": np.asarray(["max_steps"] * d.size),
             "active": np.ones(d.size, bool), "calm": np.zeros(d.size, int), "rejected": np.zeros(d.size, int),
             "prev": best_value.copy(), "backoffs": backoffs, "compile_time": np.asarray(compile_time)}
     if callback:
-        callback(0, np.exp(best_value), best_theta, evaluations)
+        callback(0, costs(best_value), best_theta, evaluations)
     if checkpoint is not None:
         ckpt.save(checkpoint.path, signature, 0, state, hist, loop)
     return _iterate(d, state, stopping, callback, start, hist, loop, 0, checkpoint, signature)
@@ -155,15 +162,15 @@ def _iterate(d: Driver, state, stopping: Stopping, callback, start, hist, loop, 
         theta_now, evaluations = d.col(state.theta), d.col(state.evaluations)
         for i in np.flatnonzero(book["active"]):
             status[i] = _judge(book, i, bool(ok[i]), value[i], gnorm[i], theta_now[i], stopping, d.method) or status[i]
-        for key, v in (("cost", np.exp(value)), ("grad_norm", gnorm), ("theta", theta_now),
+        for key, v in (("cost", costs(value)), ("grad_norm", gnorm), ("theta", theta_now),
                        ("evaluations", evaluations.copy()), ("accepted", ok.copy())):
             hist[key].append(v)
         if callback:
-            callback(it, np.exp(value), theta_now, evaluations)
+            callback(it, costs(value), theta_now, evaluations)
         if checkpoint is not None and (it % checkpoint.every == 0 or not book["active"].any()
                                        or it == stopping.max_steps):
             ckpt.save(checkpoint.path, signature, it, state, hist, dict(book, status=np.asarray(status)))
-    return Outcome(theta=book["best_theta"], value=np.exp(book["best_value"]),
+    return Outcome(theta=book["best_theta"], value=costs(book["best_value"]),
                    history={k: np.stack(v) for k, v in hist.items()}, status=status, backoffs=book["backoffs"],
                    wall_time=time.perf_counter() - start, compile_time=float(book["compile_time"]))
 

@@ -30,6 +30,7 @@ from vbi_jax.plan import (check_model, check_track, check_window_samples, defaul
 from vbi_jax.rollout import Crossing, Executor, rollout
 from vbi_jax.sweep import group_by_length
 
+from .constraints import NONE, RHO0, Constraints, augmented
 from .gains import GainSpace
 from .objectives import Objective
 
@@ -49,8 +50,9 @@ class Group(NamedTuple):
 
 class Data(NamedTuple):
     """Traced inputs of the cost: the controller template (its actuator included), the groups, ``dt``
-    [s], the approach [m], and the objective's penalty weight and soft-max temperature (traced, so that
-    another value reuses the compiled step)."""
+    [s], the approach [m], the objective's penalty weight and soft-max temperature, and the
+    constraints' ``limits`` (C,) [their units], ``multipliers`` (C,) and penalty ``rho`` (traced, so that
+    another value, or another round of the augmented Lagrangian, reuses the compiled step)."""
 
     template: Any
     groups: tuple
@@ -58,12 +60,15 @@ class Data(NamedTuple):
     approach: Any = 0.0
     penalty: Any = 0.0
     temperature: Any = 0.1
+    limits: Any = ()
+    multipliers: Any = ()
+    rho: Any = ()
 
 
 class Structure(NamedTuple):
     """Static choices: gain space, objective (its terms and reduction; the penalty and temperature it
     carries are the defaults: the values are :class:`Data`'s), steps per group, batched flags, control
-    period in steps, modes, the loop's executor, body DOFs."""
+    period in steps, modes, the loop's executor, body DOFs, and the constrained metrics' names."""
 
     space: GainSpace
     objective: Objective
@@ -73,6 +78,7 @@ class Structure(NamedTuple):
     n_modes: int
     executor: Executor
     body_dofs: int
+    constraints: tuple[str, ...] = ()
 
 
 class Entry(NamedTuple):
@@ -130,8 +136,9 @@ def _stack(items):
 
 
 def build(entries: list[Entry], grouped: list[list[Entry]], template, space: GainSpace, objective: Objective,
-          run: vj.Run, control_every: int, executor: Executor) -> tuple[Data, Structure]:
-    """Stack the grouped entries into :class:`Data` and settle the :class:`Structure`."""
+          run: vj.Run, control_every: int, executor: Executor, constraints: Constraints = NONE) -> tuple[Data, Structure]:
+    """Stack the grouped entries into :class:`Data` and settle the :class:`Structure` (``constraints``:
+    their limits start with zero multipliers and ρ = :data:`tuning.constraints.RHO0`)."""
     groups, n_steps, batched = [], [], []
     for members in grouped:
         fields = [(e.vehicle, e.bridge, jnp.asarray(e.speed), jnp.asarray(e.window), jnp.asarray(e.n_steps, jnp.int32),
@@ -144,11 +151,14 @@ def build(entries: list[Entry], grouped: list[list[Entry]], template, space: Gai
     data = Data(template=template, groups=tuple(groups), dt=jnp.asarray(float(run.dt)),
                 approach=jnp.asarray(float(run.approach)), penalty=jnp.asarray(objective.penalty),
                 temperature=jnp.asarray(objective.temperature))
+    if constraints:  # (without, the data has no such leaves: an unconstrained problem's digest is unchanged)
+        data = data._replace(limits=jnp.asarray(constraints.limits, float),
+                             multipliers=jnp.zeros((len(constraints.names),)), rho=jnp.asarray(RHO0))
     static = objective._replace(penalty=Objective._field_defaults["penalty"],
                                 temperature=Objective._field_defaults["temperature"])
     structure = Structure(space=space, objective=static, n_steps=tuple(n_steps), batched=tuple(batched),
                           control_every=control_every, n_modes=run.n_modes, executor=executor,
-                          body_dofs=entries[0].vehicle.n_dofs)
+                          body_dofs=entries[0].vehicle.n_dofs, constraints=constraints.names)
     return data, structure
 
 
@@ -185,14 +195,22 @@ def cost(theta, data: Data, structure: Structure):
     ``log mean_e J_e·(1 + penalty·excess_e)``, or for ``softmax`` the soft maximum of the entries'
     log-costs ``τ·log mean_e exp(log J_e / τ)``.  Working on the log makes the gradient relative
     (∇J/J): a cost of 10⁻¹⁴ (a body held still) and one of 10²⁴ (a destabilised loop) are both well
-    scaled, and the relative-improvement stop is a difference."""
-    j, excess, _ = entry_values(theta, data, structure)
+    scaled, and the relative-improvement stop is a difference.
+
+    With constraints, the augmented Lagrangian's term :func:`tuning.constraints.augmented` of their
+    relative violations ``g_i = max_e m_{i,e} / limit_i − 1`` is added (the data's multipliers and ρ)."""
+    j, excess, values = entry_values(theta, data, structure, structure.constraints)
     per_entry = j * (1.0 + data.penalty * excess)
     tiny = jnp.finfo(per_entry.dtype).tiny
     if structure.objective.reduction == "mean":
-        return jnp.log(jnp.mean(per_entry) + tiny)
-    tau = data.temperature
-    return tau * (jax.nn.logsumexp(jnp.log(per_entry + tiny) / tau) - jnp.log(per_entry.shape[0]))
+        log_cost = jnp.log(jnp.mean(per_entry) + tiny)
+    else:
+        tau = data.temperature
+        log_cost = tau * (jax.nn.logsumexp(jnp.log(per_entry + tiny) / tau) - jnp.log(per_entry.shape[0]))
+    if not structure.constraints:
+        return log_cost
+    g = jnp.stack([jnp.max(values[n]) for n in structure.constraints]) / data.limits - 1.0
+    return log_cost + augmented(g, data.multipliers, data.rho)
 
 
 def scenario_grid(vehicle, bridge, *, body_mass: float = 0.0, stiffness: float = 0.0) -> list[tuple]:

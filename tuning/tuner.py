@@ -37,6 +37,7 @@ from vbi_jax.plan import VEHICLE_TYPES
 from vbi_jax.rollout import FLAT
 from vbi_jax.sweep import default_groups
 
+from . import constraints as cons
 from . import objectives as obj
 from . import loop, optimize, problem
 from .checkpoint import Checkpoint
@@ -60,12 +61,16 @@ class Settings(NamedTuple):
     n_tracks: int
     entries: int
     groups: int
+    constraints: cons.Constraints = cons.NONE
 
     def to_json(self) -> dict:
-        """The settings as plain JSON values (SI units; the keys ``tune.json`` has always carried)."""
+        """The settings as plain JSON values (SI units; the keys ``tune.json`` has always carried, and
+        ``constraints`` ``{metric: limit}`` with ``constraint_tol`` when there are any)."""
         o, a, opt, run = self.objective, self.actuator, self.optimizer, self.run
         unlimited = a.force_limit is None or math.isinf(float(a.force_limit))
-        return {"objective": o.describe(), "objective_units": o.units,
+        extra = ({"constraints": dict(zip(self.constraints.names, self.constraints.limits)),
+                  "constraint_tol": self.constraints.tol} if self.constraints else {})
+        return {**extra, "objective": o.describe(), "objective_units": o.units,
                 "window": run.window if isinstance(run.window, str) else list(run.window),
                 "speeds_m_s": list(self.speeds), "speeds_kmh": [v * 3.6 for v in self.speeds],
                 "n_scenarios": self.n_scenarios, "reduction": o.reduction,
@@ -87,11 +92,16 @@ class TuneResult(NamedTuple):
     ``vj.simulate``; ``start``: the controller tuning started from; ``history``: per iteration
     ``cost`` [objective units], ``grad_norm`` (of the cost w.r.t. the log-gains), ``evaluations``
     (cumulative cost-and-gradient evaluations), ``accepted``, and ``gains`` ``{name: (iterations,) or
-    (iterations, width)}``; ``metrics``: ``{"before": ..., "after": ...}``, each ``{"cost", "entries":
-    [per (scenario, speed[, track]): speed, scenario and every objective term], "mean": {term: mean
-    over entries}}``; ``settings``: the :class:`Settings`; ``status``: ``"converged"``, ``"max_steps"``
-    or ``"stalled"``; ``evaluations``; ``rollouts`` = evaluations × entries; ``wall_time`` and
-    ``compile_time`` [s]; ``backoffs``: gain halvings applied to make a destabilising start finite.
+    (iterations, width)}`` (with constraints also ``round``, the augmented-Lagrangian round of each
+    iteration, whose ``cost`` is the round's merit: the cost times ``exp ψ``); ``metrics``: ``{"before":
+    ..., "after": ...}``, each ``{"cost", "entries": [per (scenario, speed[, track]): speed, scenario
+    and every objective term], "mean": {term: mean over entries}}`` (with constraints also
+    ``"constraints"``: :func:`tuning.constraints.report`, which says which bind); ``settings``: the
+    :class:`Settings`; ``status``: ``"converged"``, ``"max_steps"``, ``"stalled"`` or, when a
+    constraint is still violated by more than its tolerance, ``"infeasible"``; ``evaluations``;
+    ``rollouts`` = evaluations × entries; ``wall_time`` and ``compile_time`` [s]; ``backoffs``: gain
+    halvings applied to make a destabilising start finite; ``rounds``: per augmented-Lagrangian round
+    its violations ``g``, multipliers and ρ (empty without constraints).
     """
 
     controller: Any
@@ -105,6 +115,7 @@ class TuneResult(NamedTuple):
     wall_time: float
     compile_time: float
     backoffs: int
+    rounds: tuple = ()
 
     def gains(self) -> dict:
         """The tuned gains ``{name: float or list}``."""
@@ -118,7 +129,9 @@ class TuneResult(NamedTuple):
                 "start_gains": {n: plain(getattr(self.start, n)) for n in self.settings.space.names},
                 "tuned_gains": self.gains(), "settings": plain(self.settings.to_json()), "metrics": plain(self.metrics),
                 "evaluations": self.evaluations, "rollouts": self.rollouts, "wall_time_s": self.wall_time,
-                "compile_time_s": self.compile_time, "backoffs": self.backoffs, "history": hist}
+                "compile_time_s": self.compile_time, "backoffs": self.backoffs, "history": hist,
+                **({"rounds": [{"violation": r.g.tolist(), "multipliers": r.multipliers.tolist(), "rho": r.rho}
+                                for r in self.rounds]} if self.rounds else {})}
 
 
 def _speeds(speeds) -> tuple[float, ...]:
@@ -182,7 +195,7 @@ class Prepared(NamedTuple):
 
 def prepare(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objective=obj.DEFAULT,
             gains: Gains = Gains(), optimizer: optimize.Optimizer = optimize.Optimizer(), scenarios=None,
-            tracks=None) -> Prepared:
+            tracks=None, constraints=None) -> Prepared:
     """Validate every argument of :func:`tune` (``ValueError`` naming the parameter, before compiling)."""
     template = _template(controller)
     if not isinstance(run, vj.Run):
@@ -192,6 +205,7 @@ def prepare(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), obje
     if not isinstance(optimizer, optimize.Optimizer):
         raise ValueError(f"optimizer must be a tuning.Optimizer, got {type(optimizer).__name__}")
     objective = obj.parse(objective)
+    constraints = cons.parse(constraints)
     speeds = _speeds(speeds)
     scenarios = _scenarios(vehicle, bridge, scenarios)
     n_actuators = scenarios[0][0].n_actuators if isinstance(scenarios[0][0], VEHICLE_TYPES) else 0
@@ -205,10 +219,11 @@ def prepare(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), obje
     optimizer = optimizer.resolved(space.size, FORWARD_MAX_PARAMETERS)
     # measured fastest: unroll 2 for forward mode (warm L-BFGS 0.59 s against 0.86 s), 1 for reverse
     executor = FLAT.replace(unroll=2 if optimizer.gradient == "forward" else 1)
-    data, structure = problem.build(entries, grouped, template, space, objective, run, every, executor)
+    data, structure = problem.build(entries, grouped, template, space, objective, run, every, executor, constraints)
     settings = Settings(run=run, speeds=speeds, objective=objective, actuator=template.actuator, space=space,
                         per_actuator=bool(gains.per_actuator), optimizer=optimizer, n_scenarios=len(scenarios),
-                        n_tracks=len(tracks) if tracks else 0, entries=len(entries), groups=len(grouped))
+                        n_tracks=len(tracks) if tracks else 0, entries=len(entries), groups=len(grouped),
+                        constraints=constraints)
     order = [e for group in grouped for e in group]  # the entries in the order the cost sees them
     return Prepared(template, space, data, structure, optimizer.method_settings(), entries, order, settings)
 
@@ -238,9 +253,14 @@ def metrics_at(prepared: Prepared, theta) -> dict:
     return {"cost": cost, "entries": entries, "mean": mean}
 
 
+def per_entry(metrics: dict, names) -> dict:
+    """``{name: [value per entry]}`` from :func:`metrics_at`'s result."""
+    return {n: [row[n] for row in metrics["entries"]] for n in names}
+
+
 def tune(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objective=obj.DEFAULT,
          gains: Gains = Gains(), optimizer: optimize.Optimizer = optimize.Optimizer(), scenarios=None,
-         tracks=None, checkpoint: Checkpoint | None = None, progress: bool = False) -> TuneResult:
+         tracks=None, constraints=None, checkpoint: Checkpoint | None = None, progress: bool = False) -> TuneResult:
     """Tune ``controller``'s gains on ``vehicle`` crossing ``bridge`` at ``speeds``.
 
     Args:
@@ -264,9 +284,14 @@ def tune(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objecti
       tracks: rail profiles (:mod:`vbi_jax.irregularity`; one Profile or a list): every (scenario,
         speed) entry runs on each, and the cost is reduced over them all — a sample average over fixed
         samples, so the cost stays deterministic.
+      constraints: upper limits ``{metric: limit}`` (metrics of :data:`tuning.objectives.TERMS`, SI
+        units, e.g. ``{"max_stroke": 0.03, "max_wheel_unloading": 0.6, "max_force": 900.0}``) that must
+        hold on every entry, or a :class:`~tuning.constraints.Constraints` (with its tolerance and
+        rounds); enforced by an augmented Lagrangian (:mod:`tuning.constraints`).
       checkpoint: a :class:`~tuning.checkpoint.Checkpoint`: the optimiser's whole state and history are
         saved to its path (atomically) every ``every`` iterations and at the end; ``resume`` continues
         from it (it must have been written for the same problem) to the gains an uninterrupted run reaches.
+        With constraints, round ``k`` > 0 of the augmented Lagrangian saves to ``<stem>.round<k><suffix>``.
       progress: print iteration, cost, gains and an ETA on stderr.
 
     Returns:
@@ -277,7 +302,7 @@ def tune(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objecti
     """
     start = time.perf_counter()
     prep = prepare(vehicle, bridge, controller, speeds=speeds, run=run, objective=objective, gains=gains,
-                   optimizer=optimizer, scenarios=scenarios, tracks=tracks)
+                   optimizer=optimizer, scenarios=scenarios, tracks=tracks, constraints=constraints)
     if checkpoint is not None and not isinstance(checkpoint, Checkpoint):
         raise ValueError(f"checkpoint must be a tuning.Checkpoint or None, got {type(checkpoint).__name__}")
     if checkpoint is not None:
@@ -290,22 +315,97 @@ def tune(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objecti
     opt = prep.settings.optimizer
     reporter = loop.Progress(prep.space.names, prep.settings.objective.units, opt.max_steps,
                              lambda th: prep.space.values(jnp.asarray(th)), enabled=bool(progress))
-    out = loop.run(theta0, prep.data, prep.structure, prep.method, stopping(opt), callback=reporter,
-                   checkpoint=checkpoint, signature=signature)
+    outs, rounds, theta = _rounds(prep, theta0, checkpoint, signature, reporter)
     reporter.close()
-    theta = out.theta[0]
     tuned = concrete(prep.space.controller(prep.template, jnp.asarray(theta)))
     before, after = metrics_at(prep, theta0), metrics_at(prep, theta)
-    gains_hist = {name: np.stack([np.asarray(prep.space.values(jnp.asarray(th))[name])
-                                  for th in out.history["theta"][:, 0]]) for name in prep.space.names}
-    history = {"cost": out.history["cost"][:, 0], "grad_norm": out.history["grad_norm"][:, 0],
-               "evaluations": out.history["evaluations"][:, 0], "accepted": out.history["accepted"][:, 0],
-               "gains": gains_hist}
-    evaluations = int(out.history["evaluations"][-1, 0])
+    history = _history(prep, outs)
+    status = outs[-1].status[0]
+    c = prep.settings.constraints
+    if c:
+        history["round"] = np.concatenate([np.full(len(o.history["cost"]), i) for i, o in enumerate(outs)])
+        after["constraints"] = cons.report(c, per_entry(after, c.names), _multipliers(rounds, c))
+        before["constraints"] = cons.report(c, per_entry(before, c.names), np.zeros(len(c.names)))
+        if not all(v["satisfied"] for v in after["constraints"].values()):
+            status = "infeasible"
+    evaluations = int(history["evaluations"][-1])
     return TuneResult(controller=tuned, start=prep.template, history=history, metrics={"before": before, "after": after},
-                      settings=prep.settings, status=out.status[0], evaluations=evaluations,
+                      settings=prep.settings, status=status, evaluations=evaluations,
                       rollouts=evaluations * len(prep.entries), wall_time=time.perf_counter() - start,
-                      compile_time=out.compile_time, backoffs=int(out.backoffs[0]))
+                      compile_time=outs[0].compile_time, backoffs=int(outs[0].backoffs[0]), rounds=tuple(rounds))
+
+
+def _history(prep: Prepared, outs) -> dict:
+    """The iterations of every round of the loop, one after the other (evaluations cumulative)."""
+    thetas = np.concatenate([o.history["theta"][:, 0] for o in outs])
+    history = {key: np.concatenate([o.history[key][:, 0] for o in outs]) for key in ("cost", "grad_norm", "accepted")}
+    done = np.cumsum([0] + [int(o.history["evaluations"][-1, 0]) for o in outs])
+    history["evaluations"] = np.concatenate([o.history["evaluations"][:, 0] + done[i] for i, o in enumerate(outs)])
+    history["gains"] = {name: np.stack([np.asarray(prep.space.values(jnp.asarray(th))[name]) for th in thetas])
+                        for name in prep.space.names}
+    return history
+
+
+def _multipliers(rounds, c: cons.Constraints) -> np.ndarray:
+    """The multipliers after the last round (the estimate of the constraints' shadow prices)."""
+    last = rounds[-1]
+    return np.maximum(0.0, last.multipliers + last.rho * last.g)
+
+
+def _round_checkpoint(checkpoint: Checkpoint | None, k: int) -> Checkpoint | None:
+    if checkpoint is None or k == 0:
+        return checkpoint
+    path = Path(checkpoint.path)
+    return checkpoint._replace(path=path.with_name(f"{path.stem}.round{k}{path.suffix}"))
+
+
+def _rounds(prep: Prepared, theta0, checkpoint, signature: str, reporter) -> tuple[list, list, np.ndarray]:
+    """The optimisation: one run of the loop without constraints; with them, the augmented Lagrangian's
+    rounds (:mod:`tuning.constraints`).  A round starts from the previous round's gains, except after a
+    round that left the violation within 10 % of the round before's (stuck): then from the best
+    feasible gains met so far (the start's, if it is feasible) — where the peak metrics plateau (a body
+    held rigid), the penalty has no slope to pull an infeasible iterate back.  Returns the loop's outcomes and the
+    rounds (violations, multipliers, ρ) and the gains it ends at: the last round's, or the best
+    feasible ones met if the rounds ran out with the last infeasible."""
+    opt, c = prep.settings.optimizer, prep.settings.constraints
+    if not c:
+        out = loop.run(theta0, prep.data, prep.structure, prep.method, stopping(opt), callback=reporter,
+                       checkpoint=checkpoint, signature=signature)
+        return [out], [], out.theta[0]
+
+    def assess(theta):
+        m = metrics_at(prep, theta)
+        return c.values(per_entry(m, c.names)), m["cost"]
+
+    g0, cost0 = assess(theta0)
+    previous = float(np.max(np.maximum(g0, 0.0)))
+    feasible = (np.asarray(theta0), cost0) if previous <= c.tol else None
+    lam, rho = np.zeros(len(c.names)), cons.RHO0
+    theta, outs, rounds = jnp.asarray(theta0), [], []
+    for k in range(c.max_rounds):
+        data = prep.data._replace(multipliers=jnp.asarray(lam), rho=jnp.asarray(rho))
+        sig = signature + json.dumps({"round": k, "multipliers": lam.tolist(), "rho": rho,
+                                      "from": np.asarray(theta).tolist()})
+        out = loop.run(theta, data, prep.structure, prep.method, stopping(opt), callback=reporter,
+                       checkpoint=_round_checkpoint(checkpoint, k), signature=sig)
+        outs.append(out)
+        theta = jnp.asarray(out.theta[0])
+        g, cost = assess(theta)
+        rounds.append(cons.Round(g, lam.copy(), rho))
+        violation = float(np.max(np.maximum(g, 0.0)))
+        if violation <= c.tol and (feasible is None or cost < feasible[1]):
+            feasible = (np.asarray(theta), cost)
+        stuck = k > 0 and violation > c.tol and violation >= 0.9 * previous
+        lam, rho, done = cons.next_round(c, g, lam, rho, previous)
+        previous = violation
+        if done:
+            break
+        if stuck and feasible is not None:
+            theta = jnp.asarray(feasible[0])
+    else:  # the rounds ran out: end at the best feasible gains if the last round's are not
+        if previous > c.tol and feasible is not None:
+            return outs, rounds, np.asarray(feasible[0])
+    return outs, rounds, np.asarray(outs[-1].theta[0])
 
 
 def stopping(optimizer: optimize.Optimizer) -> loop.Stopping:

@@ -138,6 +138,10 @@ def _tune_parser(sub) -> None:
                    help="how the cost is reduced over speeds and samples")
     t.add_argument("--per-actuator", action="store_true", help="one gain per actuator instead of shared")
     t.add_argument("--penalty", type=float, default=0.0, help="weight of the smooth force-excess penalty")
+    t.add_argument("--constraint", action="append", default=[], metavar="METRIC=LIMIT",
+                   help="an upper limit on a metric on every entry, SI units (repeatable), e.g. "
+                        "max_force=900, max_stroke=0.02, max_wheel_unloading=0.6; enforced by an augmented "
+                        "Lagrangian, the result says which bind")
     _add_run_args(t)
     t.add_argument("--quiet", action="store_true", help="no progress line")
     t.add_argument("--checkpoint-every", type=int, default=5,

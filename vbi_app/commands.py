@@ -197,9 +197,27 @@ def _tune_speeds(args) -> tuple[np.ndarray, str]:
     return kmh, case
 
 
+def parse_constraints(items) -> dict:
+    """``["max_force=900", ...]`` (``--constraint``) as ``{"max_force": 900.0}``; ``ValueError`` naming the item."""
+    out = {}
+    for item in items:
+        name, sep, value = str(item).partition("=")
+        try:
+            limit = float(value)
+        except ValueError:
+            limit = None
+        if not sep or not name.strip() or limit is None:
+            raise ValueError(f"--constraint must be METRIC=LIMIT (e.g. max_force=900), got {item!r}")
+        if name.strip() in out:
+            raise ValueError(f"--constraint names {name.strip()!r} twice")
+        out[name.strip()] = limit
+    return out
+
+
 def tune(args) -> int:
     """``vbi-jax tune``: gains tuned by gradients into tune.json and figures."""
     vehicle, bridge = vj.paper_bogie(), vj.paper_bridge()
+    constraints = tuning.constraints.parse(parse_constraints(args.constraint) or None)  # checked before compiling
     kmh, case = _tune_speeds(args)
     if not math.isinf(args.force_limit):
         check_positive("--force-limit", args.force_limit)
@@ -216,7 +234,7 @@ def tune(args) -> int:
     result = tuning.tune(vehicle, bridge, start, speeds=kmh * KMH, run=run_from_args(args, window=args.window),
                          objective=objective, gains=tuning.Gains(per_actuator=args.per_actuator),
                          optimizer=tuning.Optimizer(args.optimizer, args.max_steps, args.rtol, gradient=args.gradient),
-                         scenarios=scenarios, progress=not args.quiet,
+                         scenarios=scenarios, constraints=constraints or None, progress=not args.quiet,
                          checkpoint=tuning.Checkpoint(checkpoint, args.checkpoint_every, args.resume))
     reference = vj.paper_pid() if args.controller != "pid" else None
     paths = write_tune(result, out, vehicle, bridge, reference=reference, label=f"tuned {args.controller}")
@@ -228,6 +246,10 @@ def tune(args) -> int:
           else f"{result.status}: cost -> {a['cost']:.5g}")
     print("tuned: " + gains_text(result.controller, result.settings.space.names)
           + f"; peak force {a['mean']['max_force']:.1f} N (limit {args.force_limit:g} N)")
+    for name, row in a.get("constraints", {}).items():
+        state = "binds" if row["binding"] else ("met" if row["satisfied"] else "VIOLATED")
+        print(f"constraint {name} <= {row['limit']:g} {row['units']}: {row['value']:.4g} ({state}, "
+              f"multiplier {row['multiplier']:.3g})")
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 

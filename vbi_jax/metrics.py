@@ -9,6 +9,7 @@ acceleration, the deck acceleration, the suspension strokes, the force limit's e
 * ``rms`` — root mean square, optionally after a comfort weighting (:mod:`vbi_jax.comfort`; the
   filter runs from the record's start, then the window is applied), optionally scaled (Sperling's
   index, EN 12299's ``6 ×``);
+* ``mean`` — the mean of ``x`` (the power an actuator draws);
 * ``mean_square`` — the mean of ``x²`` (the force-excess penalty).
 
 :class:`Metrics` is the reducer (:mod:`vbi_jax.reduce`) that computes any set of them inside the time
@@ -75,11 +76,18 @@ SIGNALS = {
     "car_acc": Signal("m/s²", lambda b, ctx: b.car_acc, "every vehicle's passenger-body bounce acceleration"),
     "deck_acc": Signal("m/s²", _deck_acc, "largest |ẅ| over the deck points (DECK_POINTS, the modes simulated)"),
     "stroke": Signal("m", _stroke, "suspension deflections about equilibrium: primaries b_j − z_j, then secondaries"),
+    "wheel_load": Signal("-", lambda b, ctx: b.wheel_load_ratio,
+                         "dynamic wheel load ΔQ/Q = (R_j − P_j)/P_j of each wheel"),
+    "wheel_unloading": Signal("-", lambda b, ctx: jnp.maximum(-b.wheel_load_ratio, 0.0),
+                              "wheel unloading (P_j − R_j)₊/P_j of each wheel (1: no load left on it)"),
+    "power": Signal("W", lambda b, ctx: b.actuator_power, "power U_j·v_j each actuator delivers (< 0: absorbs)"),
+    "power_drawn": Signal("W", lambda b, ctx: jnp.maximum(b.actuator_power, 0.0),
+                          "(U_j·v_j)₊: the power an actuator that recovers none draws"),
     "force_excess": Signal("-", _force_excess, "(|D_j| − U_max)₊ / U_max of each actuator's raw demand D_j"),
 }
 """The signals metrics are made of, by name."""
 
-KINDS = ("peak", "rms", "mean_square")
+KINDS = ("peak", "rms", "mean", "mean_square")
 """How a metric reduces its signal over the window."""
 
 
@@ -107,6 +115,10 @@ METRICS = {
     "max_car_acc": Metric("car_acc", "peak", doc="peak car-body acceleration per vehicle"),
     "max_deck_acc": Metric("deck_acc", "peak", doc="peak deck acceleration (EN 1990 A2: ≤ 3.5 m/s² ballasted)"),
     "max_stroke": Metric("stroke", "peak", doc="peak suspension stroke per suspension element"),
+    "max_wheel_load": Metric("wheel_load", "peak", doc="peak |ΔQ/Q| per wheel"),
+    "max_wheel_unloading": Metric("wheel_unloading", "peak",
+                                  doc="peak wheel unloading (P − R)₊/P per wheel (EN 14363-type limits: 0.6–0.8)"),
+    "max_power": Metric("power", "peak", doc="peak |U_j·v_j| per actuator"),
     "rms_body_disp": Metric("body_disp", "rms", doc="RMS r₁"),
     "rms_body_acc": Metric("body_acc", "rms", doc="RMS r̈₁, the paper's comfort metric"),
     "rms_body_acc_wk": Metric("body_acc", "rms", "Wk", doc="RMS of r̈₁ weighted by ISO 2631-1 Wk"),
@@ -115,6 +127,8 @@ METRICS = {
     "en12299_nz": Metric("body_acc", "rms", "Wb", lambda a: 6.0 * a, "-",
                          "EN 12299's vertical mean-comfort term 6·a^Wb over the window as one block"),
     "rms_force": Metric("force", "rms", doc="RMS force per actuator"),
+    "rms_stroke": Metric("stroke", "rms", doc="RMS suspension stroke per suspension element"),
+    "mean_power": Metric("power_drawn", "mean", doc="mean power drawn (U_j·v_j)₊ per actuator (no recovery)"),
     "rms_car_acc": Metric("car_acc", "rms", doc="RMS car-body acceleration per vehicle"),
     "rms_car_acc_wk": Metric("car_acc", "rms", "Wk", doc="RMS Wk-weighted car-body acceleration per vehicle"),
     "force_excess": Metric("force_excess", "mean_square",
@@ -129,14 +143,14 @@ SUMMARY = tuple(name for name in METRICS if name != "force_excess")
 
 def pooled(name: str, value):
     """Metric ``name``'s value as one number over its columns (actuators, cars, suspension elements):
-    the largest peak, the RMS over every column together, the mean of mean squares."""
+    the largest peak, the RMS over every column together, the mean of means and of mean squares."""
     m = METRICS[name]
     value = jnp.asarray(value)
     if value.ndim == 0:
         return value
     if m.kind == "peak":
         return jnp.max(value)
-    if m.kind == "mean_square":
+    if m.kind in ("mean", "mean_square"):
         return jnp.mean(value)
     if m.scale is not None:
         raise ValueError(f"metric {name!r} is scaled per column and has no pooled value")
@@ -149,6 +163,12 @@ def masked_peak(values, t, mask):
     mask = mask if values.ndim == 1 else mask[:, None]
     a = jnp.where(mask, jnp.abs(values), -jnp.inf)
     return jnp.max(a, axis=0), t[jnp.argmax(a, axis=0)]
+
+
+def masked_sum(values, mask):
+    """``Σ values`` over the samples where ``mask`` (T,) (per column)."""
+    mask = mask if values.ndim == 1 else mask[:, None]
+    return jnp.sum(jnp.where(mask, values, 0.0), axis=0)
 
 
 def masked_sum_squares(values, mask):
@@ -178,11 +198,12 @@ def rms(values, t, window=None):
 
 class State(NamedTuple):
     """:class:`Metrics`' running values: per signal ``peaks`` (value, time); per ``signal/weighting``
-    ``sums`` of squares and comfort ``filters``; ``count`` of samples in the window."""
+    ``sums`` of squares and comfort ``filters``; per signal ``means``' sums; ``count`` of samples in the window."""
 
     peaks: dict
     sums: dict
     filters: dict
+    means: dict
     count: Any
 
 
@@ -220,10 +241,12 @@ class Metrics:
         shape = {m.signal: SIGNALS[m.signal].of(sample, ctx).shape[1:] for m in self._metrics()}
         peaks = {m.signal: (jnp.full(shape[m.signal], -jnp.inf, ctx.dtype), jnp.zeros(shape[m.signal], ctx.dtype))
                  for m in self._metrics() if m.kind == "peak"}
-        sums = {_key(m): jnp.zeros(shape[m.signal], ctx.dtype) for m in self._metrics() if m.kind != "peak"}
+        sums = {_key(m): jnp.zeros(shape[m.signal], ctx.dtype) for m in self._metrics()
+                if m.kind in ("rms", "mean_square")}
+        means = {m.signal: jnp.zeros(shape[m.signal], ctx.dtype) for m in self._metrics() if m.kind == "mean"}
         filters = {_key(m): jnp.zeros((len(comfort.analog_sections(m.weighting)), 2) + shape[m.signal], ctx.dtype)
                    for m in self._metrics() if m.weighting}
-        return State(peaks, sums, filters, jnp.zeros((), ctx.dtype))
+        return State(peaks, sums, filters, means, jnp.zeros((), ctx.dtype))
 
     def update(self, state: State, samples: Trajectory, valid, ctx: Context):
         t = samples.t
@@ -240,13 +263,17 @@ class Metrics:
             peaks[signal] = (jnp.where(better, cand, value), jnp.where(better, at, when))
         sums = {k: s + masked_sum_squares(filtered[k] if k in filtered else values[k.split("/")[0]], inside)
                 for k, s in state.sums.items()}
-        return State(peaks, sums, filters, state.count + jnp.sum(inside.astype(ctx.dtype))), None
+        means = {k: s + masked_sum(values[k], inside) for k, s in state.means.items()}
+        return State(peaks, sums, filters, means, state.count + jnp.sum(inside.astype(ctx.dtype))), None
 
     def finalize(self, state: State, outs, status: Status, ctx: Context) -> dict:
         out = {}
         for name, m in zip(self.names, self._metrics()):
             if m.kind == "peak":
                 out[name], out[f"t_{name}"] = state.peaks[m.signal]
+                continue
+            if m.kind == "mean":
+                out[name] = state.means[m.signal] / state.count
                 continue
             mean_square = state.sums[_key(m)] / state.count
             value = jnp.sqrt(mean_square) if m.kind == "rms" else mean_square

@@ -89,7 +89,9 @@ class SweepResult(NamedTuple):
     ``failed_step`` (B,): each entry's run status (0 ok, 1 non-finite, 2 out of bounds:
     :data:`vbi_jax.STATUS`) and first failing sample (−1: none); ``rms_window`` (B, 2) [s]; the
     metrics — peaks ``max_*`` with their instants ``t_max_*``, per actuator (B, n_u) for ``force``, per
-    vehicle (B, V) for ``car_acc``, per suspension element for ``stroke``; RMS values ``rms_*``; the
+    vehicle (B, V) for ``car_acc``, per suspension element for ``stroke``, per wheel (B, m) for
+    ``wheel_load`` (|ΔQ/Q|) and ``wheel_unloading``, per actuator for ``power``; RMS values ``rms_*``,
+    the mean power drawn ``mean_power`` (B, n_u); the
     comfort-weighted ``rms_body_acc_wk``, ``rms_body_acc_wb``, ``rms_car_acc_wk``, Sperling's
     ``sperling_wz`` and EN 12299's ``en12299_nz``; ``histories``: the batched
     :class:`~vbi_jax.Trajectory` if requested (entries padded to the longest), else ``None``.
@@ -115,6 +117,12 @@ class SweepResult(NamedTuple):
     t_max_deck_acc: np.ndarray
     max_stroke: np.ndarray
     t_max_stroke: np.ndarray
+    max_wheel_load: np.ndarray
+    t_max_wheel_load: np.ndarray
+    max_wheel_unloading: np.ndarray
+    t_max_wheel_unloading: np.ndarray
+    max_power: np.ndarray
+    t_max_power: np.ndarray
     rms_body_disp: np.ndarray
     rms_body_acc: np.ndarray
     rms_body_acc_wk: np.ndarray
@@ -122,6 +130,8 @@ class SweepResult(NamedTuple):
     sperling_wz: np.ndarray
     en12299_nz: np.ndarray
     rms_force: np.ndarray
+    rms_stroke: np.ndarray
+    mean_power: np.ndarray
     rms_car_acc: np.ndarray
     rms_car_acc_wk: np.ndarray
     histories: Trajectory | None = None

@@ -84,8 +84,13 @@ class Trajectory(NamedTuple):
     measure (the paper's: the body point above each axle, n_u = m);
     ``wheel_disp`` z_j, ``wheel_vel`` ż_j, ``wheel_acc`` z̈_j (T, m); ``axle_position`` ξ_j and
     ``on_span`` Ψ_j (T, m); ``contact_force`` R_j (T, m) [N], upward on the wheel;
+    ``wheel_load_ratio`` ΔQ/Q = (R_j − P_j)/P_j (T, m) [-], the dynamic wheel load against the static
+    load P_j (−1: the wheel is unloaded; the contact is bilateral, so below −1 it would have lifted off);
     ``force`` applied actuator force, ``demand`` the controller's demand after
-    saturation at the force limit and ``raw_demand`` before it (T, n_u) [N]; ``modal`` q, ``modal_vel``
+    saturation at the force limit and ``raw_demand`` before it (T, n_u) [N]; ``actuator_power``
+    U_j·v_j (T, n_u) [W], the power each actuator delivers to the vehicle, ``v_j`` its extension rate
+    (body point minus wheel ḃ_j − ż_j for primary actuators, the secondary suspension's deflection rate
+    for secondary ones; negative: the actuator absorbs power); ``modal`` q, ``modal_vel``
     q̇ and ``modal_acc`` q̈ (T, n), so :meth:`deflection` and :meth:`deck_acceleration` give w(x, t) and
     ẅ(x, t); ``midspan`` w(L/2, t) (T,) [m]; ``bridge`` the span; ``status`` (int32): the
     :data:`STATUS` code of the run (0 ``ok``, 1 ``non-finite``, 2 ``out of bounds``: a suspension
@@ -116,9 +121,11 @@ class Trajectory(NamedTuple):
     axle_position: jnp.ndarray
     on_span: jnp.ndarray
     contact_force: jnp.ndarray
+    wheel_load_ratio: jnp.ndarray
     force: jnp.ndarray
     demand: jnp.ndarray
     raw_demand: jnp.ndarray
+    actuator_power: jnp.ndarray
     modal: jnp.ndarray
     modal_vel: jnp.ndarray
     modal_acc: jnp.ndarray
@@ -174,6 +181,15 @@ def lead_body(plant, vehicle_values, slot: int):
     return vehicle_values[..., i] if i >= 0 else jnp.zeros(vehicle_values.shape[:-1], vehicle_values.dtype)
 
 
+def secondary_rates(plant, vehicle_velocities):
+    """The secondary suspensions' deflection rates (..., V·ns) [m/s] from every body DOF's velocity
+    (..., V·nb): the extension rate of a secondary actuator."""
+    V, nb = plant.n_vehicles, plant.n_body
+    rd = jnp.reshape(vehicle_velocities, vehicle_velocities.shape[:-1] + (V, nb))
+    rates = jnp.einsum("vsb,...vb->...vs", jnp.asarray(plant.sec_map, rd.dtype), rd)
+    return jnp.reshape(rates, rates.shape[:-2] + (V * rates.shape[-1],))
+
+
 def from_records(system: CoupledSystem, records, ks, dt, actuator) -> Trajectory:
     """The :class:`Trajectory` of the samples ``ks`` (B,) from their records (B, n_state + 2 n_u): the
     state, the applied force and the raw demand at each sample's start.  The step-start geometry is
@@ -185,12 +201,18 @@ def from_records(system: CoupledSystem, records, ks, dt, actuator) -> Trajectory
     plant, bridge = system.plant, system.bridge
     r, rd, q, qd = xs[:, :nb], xs[:, nb:2 * nb], xs[:, 2 * nb:2 * nb + n], xs[:, 2 * nb + n:]
     rdd = ev.body_acc
+    if plant.actuation == "primary":
+        extension_rate = ev.kin.point_vel - ev.kin.wheel_vel
+    else:
+        extension_rate = secondary_rates(plant, rd)
+    static = system.static_loads[None, :]
     return Trajectory(
         t=t, body_disp=lead_body(plant, r, 0), body_pitch=lead_body(plant, r, 1), body_vel=lead_body(plant, rd, 0),
         body_acc=lead_body(plant, rdd, 0), body_pitch_acc=lead_body(plant, rdd, 1), point_disp=ev.kin.point_disp,
         point_vel=ev.kin.point_vel, wheel_disp=ev.kin.wheel_disp, wheel_vel=ev.kin.wheel_vel,
         wheel_acc=ev.wheel_acc, axle_position=system.speed * t[:, None] + system.lead[None, :], on_span=ev.on_span,
-        contact_force=ev.contact_force, force=force, demand=actuator.saturate(raw), raw_demand=raw, modal=q,
+        contact_force=ev.contact_force, wheel_load_ratio=(ev.contact_force - static) / static, force=force,
+        demand=actuator.saturate(raw), raw_demand=raw, actuator_power=force * extension_rate, modal=q,
         modal_vel=qd, modal_acc=ev.xdot[:, 2 * nb + n:],
         midspan=deflection(bridge, q, jnp.asarray([bridge.L / 2], records.dtype))[:, 0], vehicle_disp=r,
         vehicle_vel=rd, vehicle_acc=rdd, car_disp=car_signals(plant, r), car_acc=car_signals(plant, rdd),
