@@ -114,3 +114,10 @@ def test_bad_constraints_are_refused_before_compiling(monkeypatch, constraints, 
     monkeypatch.setattr(loop, "run", boom)
     with pytest.raises(ValueError, match=match):
         tuning.tune(BOGIE, BRIDGE, pid(1e4), speeds=SPEED, run=RUN, constraints=constraints)
+
+
+def test_a_vectorised_pareto_refuses_constraints(monkeypatch):
+    monkeypatch.setattr(loop, "run", lambda *a, **k: (_ for _ in ()).throw(AssertionError("reached the optimiser")))
+    with pytest.raises(ValueError, match=r"pareto\(vectorize=True\) takes no constraints"):
+        tuning.pareto(BOGIE, BRIDGE, pid(1e4), speeds=SPEED, force_limits=[300.0, 600.0], vectorize=True,
+                      run=RUN, constraints={"max_stroke": 0.02})

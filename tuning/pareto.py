@@ -73,6 +73,9 @@ def pareto(vehicle, bridge, controller, *, speeds, force_limits, vectorize: bool
         raise ValueError(f"force_limits must all be finite and > 0 [N], got {limits.tolist()}")
     if not isinstance(getattr(controller, "actuator", None), vj.Actuator):
         raise ValueError(f"controller must be a PID, SMC or Skyhook to be tuned, got {type(controller).__name__}")
+    if vectorize and kwargs.get("constraints"):
+        raise ValueError("pareto(vectorize=True) takes no constraints (the batched step has no rounds of the "
+                         "augmented Lagrangian); use vectorize=False, which runs tune per limit")
     prep = prepare(vehicle, bridge, _with_limit(controller, float(limits[0])), speeds=speeds, **kwargs)
     settings = dict(prep.settings.to_json(), force_limit_N=None, force_limits_N=limits.tolist(),
                     vectorize=bool(vectorize))
