@@ -2,7 +2,8 @@
 
 A *signal* is a per-sample quantity of a :class:`~vbi_jax.Trajectory` (:data:`SIGNALS`: the body's
 displacement and acceleration, the midspan deflection, the actuator forces, every car's
-acceleration, the deck acceleration, the suspension strokes, the force limit's excess).  A *metric*
+acceleration, the deck acceleration, the suspension strokes, the wheels' dynamic load ΔQ/Q and
+unloading, the actuators' power, the force limit's excess).  A *metric*
 (:data:`METRICS`) reduces one over a window ``(t0, t1)`` [s] (samples ``t0 <= t_k <= t1``):
 
 * ``peak`` — ``max |x|`` and its first instant ``t_<name>`` (the kinds: :data:`KINDS`);
