@@ -298,6 +298,7 @@ class Dynamics(NamedTuple):
     on_span: jnp.ndarray        # Ψ_j (m,)
     primary_deflection: Any = None    # b_j − z_j (m,) [m]
     secondary_deflection: Any = None  # S r (V·ns,) [m]
+    actuator_rate: Any = None         # each actuator's extension rate (n_u,) [m/s]: ḃ_j − ż_j or S ṙ
 
 
 def _observe(system: CoupledSystem, x, geom: Geometry):
@@ -363,8 +364,11 @@ def dynamics(system: CoupledSystem, x, geom: Geometry, force) -> Dynamics:
     contact = static_loads + wheel_mass * wheel_acc - susp + wheel_u
     xdot = jnp.concatenate([rd, body_acc, qd, qdd])
     secondary = jnp.ravel(bmatvec(plant.sec_map, R)) if plant.n_secondary else jnp.zeros((0,), x.dtype)
+    # the rate at which each actuator extends, between the two bodies it pushes apart (see above)
+    rate = kin.point_vel - kin.wheel_vel if plant.actuation == "primary" else jnp.ravel(bmatvec(plant.sec_map, Rd))
     return Dynamics(xdot=xdot, kin=kin, body_acc=body_acc, wheel_acc=wheel_acc, contact_force=contact,
-                      on_span=on, primary_deflection=jnp.ravel(b) - kin.wheel_disp, secondary_deflection=secondary)
+                      on_span=on, primary_deflection=jnp.ravel(b) - kin.wheel_disp, secondary_deflection=secondary,
+                      actuator_rate=rate)
 
 
 def vector_field(system: CoupledSystem):

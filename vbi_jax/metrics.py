@@ -175,8 +175,7 @@ def masked_sum(values, mask):
 def masked_sum_squares(values, mask):
     """``Σ values²`` over the samples where ``mask`` (T,) (per column); a non-finite value outside the
     mask does not reach the sum."""
-    mask = mask if values.ndim == 1 else mask[:, None]
-    return jnp.sum(jnp.where(mask, values**2, 0.0), axis=0)
+    return masked_sum(values**2, mask)
 
 
 def _window_mask(t, window):

@@ -181,15 +181,6 @@ def lead_body(plant, vehicle_values, slot: int):
     return vehicle_values[..., i] if i >= 0 else jnp.zeros(vehicle_values.shape[:-1], vehicle_values.dtype)
 
 
-def secondary_rates(plant, vehicle_velocities):
-    """The secondary suspensions' deflection rates (..., V·ns) [m/s] from every body DOF's velocity
-    (..., V·nb): the extension rate of a secondary actuator."""
-    V, nb = plant.n_vehicles, plant.n_body
-    rd = jnp.reshape(vehicle_velocities, vehicle_velocities.shape[:-1] + (V, nb))
-    rates = jnp.einsum("vsb,...vb->...vs", jnp.asarray(plant.sec_map, rd.dtype), rd)
-    return jnp.reshape(rates, rates.shape[:-2] + (V * rates.shape[-1],))
-
-
 def from_records(system: CoupledSystem, records, ks, dt, actuator) -> Trajectory:
     """The :class:`Trajectory` of the samples ``ks`` (B,) from their records (B, n_state + 2 n_u): the
     state, the applied force and the raw demand at each sample's start.  The step-start geometry is
@@ -201,10 +192,6 @@ def from_records(system: CoupledSystem, records, ks, dt, actuator) -> Trajectory
     plant, bridge = system.plant, system.bridge
     r, rd, q, qd = xs[:, :nb], xs[:, nb:2 * nb], xs[:, 2 * nb:2 * nb + n], xs[:, 2 * nb + n:]
     rdd = ev.body_acc
-    if plant.actuation == "primary":
-        extension_rate = ev.kin.point_vel - ev.kin.wheel_vel
-    else:
-        extension_rate = secondary_rates(plant, rd)
     static = system.static_loads[None, :]
     return Trajectory(
         t=t, body_disp=lead_body(plant, r, 0), body_pitch=lead_body(plant, r, 1), body_vel=lead_body(plant, rd, 0),
@@ -212,7 +199,7 @@ def from_records(system: CoupledSystem, records, ks, dt, actuator) -> Trajectory
         point_vel=ev.kin.point_vel, wheel_disp=ev.kin.wheel_disp, wheel_vel=ev.kin.wheel_vel,
         wheel_acc=ev.wheel_acc, axle_position=system.speed * t[:, None] + system.lead[None, :], on_span=ev.on_span,
         contact_force=ev.contact_force, wheel_load_ratio=(ev.contact_force - static) / static, force=force,
-        demand=actuator.saturate(raw), raw_demand=raw, actuator_power=force * extension_rate, modal=q,
+        demand=actuator.saturate(raw), raw_demand=raw, actuator_power=force * ev.actuator_rate, modal=q,
         modal_vel=qd, modal_acc=ev.xdot[:, 2 * nb + n:],
         midspan=deflection(bridge, q, jnp.asarray([bridge.L / 2], records.dtype))[:, 0], vehicle_disp=r,
         vehicle_vel=rd, vehicle_acc=rdd, car_disp=car_signals(plant, r), car_acc=car_signals(plant, rdd),
