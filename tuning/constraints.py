@@ -43,7 +43,8 @@ RHO_MAX = 1e8
 
 class Constraints(NamedTuple):
     """Upper limits on metrics: ``names`` and ``limits`` (SI units, > 0, finite); ``tol`` the relative
-    violation accepted as feasible (and the multipliers' settling tolerance); ``max_rounds`` of the
+    violation accepted as feasible (and, ×10, how near its limit a constraint whose multiplier stays
+    positive must end: complementarity); ``max_rounds`` of the
     augmented Lagrangian (each a full inner optimisation)."""
 
     names: tuple = ()
@@ -54,10 +55,14 @@ class Constraints(NamedTuple):
     def __bool__(self) -> bool:
         return bool(self.names)
 
-    def values(self, per_entry: dict) -> np.ndarray:
-        """``g`` (C,): the relative violation of each constraint from the per-entry metric values
+    def largest(self, per_entry: dict) -> np.ndarray:
+        """Each constrained metric's largest value over the entries (C,) from the per-entry values
         ``{name: (E,)}`` (host)."""
-        return np.asarray([np.max(np.asarray(per_entry[n])) / lim - 1.0 for n, lim in zip(self.names, self.limits)])
+        return np.asarray([np.max(np.asarray(per_entry[n])) for n in self.names])
+
+    def values(self, per_entry: dict) -> np.ndarray:
+        """``g`` (C,): the relative violation of each constraint (host)."""
+        return self.largest(per_entry) / np.asarray(self.limits) - 1.0
 
 
 NONE = Constraints()
@@ -124,10 +129,56 @@ def report(c: Constraints, per_entry: dict, multipliers) -> dict:
     entries [the metric's unit], ``ratio`` value/limit, ``satisfied`` ratio ≤ 1 + tol, ``binding`` the
     multiplier is positive and the constraint is within 1 % of its limit."""
     out = {}
-    for i, (name, limit) in enumerate(zip(c.names, c.limits)):
-        value = float(np.max(np.asarray(per_entry[name])))
+    for name, limit, value, lam in zip(c.names, c.limits, c.largest(per_entry), multipliers):
+        value, lam = float(value), float(lam)
         ratio = value / limit
-        lam = float(multipliers[i])
         out[name] = {"limit": limit, "value": value, "units": units(name), "ratio": ratio, "multiplier": lam,
                      "satisfied": bool(ratio <= 1.0 + c.tol), "binding": bool(lam > 0 and ratio >= 0.99)}
     return out
+
+
+class Solution(NamedTuple):
+    """What :func:`solve` found: the inner runs' outcomes (one per round), the rounds, the coordinates
+    it ends at, and the multipliers after the last round (the constraints' shadow prices)."""
+
+    outs: list
+    rounds: list
+    theta: np.ndarray
+    multipliers: np.ndarray
+
+
+def solve(c: Constraints, theta0, run_round, assess) -> Solution:
+    """The augmented Lagrangian's rounds from coordinates ``theta0``: ``run_round(k, theta, multipliers,
+    rho)`` minimises the penalised log-cost from ``theta`` (an outcome of :func:`tuning.loop.run`);
+    ``assess(theta)`` gives the violations ``g`` (C,) and the cost there.
+
+    A round starts from the previous round's end, except after a round that left the violation within
+    10 % of the round before's (stuck): then from the best feasible point met so far (the start, if it is
+    feasible) — where the peak metrics plateau (a body held rigid), the penalty has no slope to pull an
+    infeasible iterate back.  It ends at the last round's point, or at the best feasible one met if
+    the rounds ran out with the last infeasible."""
+    g0, cost0 = assess(theta0)
+    previous = float(np.max(np.maximum(g0, 0.0)))
+    feasible = (np.asarray(theta0), cost0) if previous <= c.tol else None
+    lam, rho = np.zeros(len(c.names)), RHO0
+    theta, outs, rounds = np.asarray(theta0), [], []
+    for k in range(c.max_rounds):
+        out = run_round(k, theta, lam, rho)
+        outs.append(out)
+        theta = np.asarray(out.theta[0])
+        g, cost = assess(theta)
+        rounds.append(Round(g, lam.copy(), rho))
+        violation = float(np.max(np.maximum(g, 0.0)))
+        if violation <= c.tol and (feasible is None or cost < feasible[1]):
+            feasible = (theta, cost)
+        stuck = k > 0 and violation > c.tol and violation >= 0.9 * previous
+        lam, rho, done = next_round(c, g, lam, rho, previous)
+        previous = violation
+        if done:
+            break
+        if stuck and feasible is not None:
+            theta = feasible[0]
+    else:  # the rounds ran out: end at the best feasible point if the last round's is not
+        if previous > c.tol and feasible is not None:
+            return Solution(outs, rounds, feasible[0], lam)
+    return Solution(outs, rounds, np.asarray(outs[-1].theta[0]), lam)

@@ -315,16 +315,18 @@ def tune(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objecti
     opt = prep.settings.optimizer
     reporter = loop.Progress(prep.space.names, prep.settings.objective.units, opt.max_steps,
                              lambda th: prep.space.values(jnp.asarray(th)), enabled=bool(progress))
-    outs, rounds, theta = _rounds(prep, theta0, checkpoint, signature, reporter)
+    measure = memoised_metrics(prep)
+    found = _optimise(prep, theta0, checkpoint, signature, reporter, measure)
     reporter.close()
-    tuned = concrete(prep.space.controller(prep.template, jnp.asarray(theta)))
-    before, after = metrics_at(prep, theta0), metrics_at(prep, theta)
+    outs = found.outs
+    tuned = concrete(prep.space.controller(prep.template, jnp.asarray(found.theta)))
+    before, after = dict(measure(theta0)), dict(measure(found.theta))  # copies: keys are added below
     history = _history(prep, outs)
     status = outs[-1].status[0]
     c = prep.settings.constraints
     if c:
         history["round"] = np.concatenate([np.full(len(o.history["cost"]), i) for i, o in enumerate(outs)])
-        after["constraints"] = cons.report(c, per_entry(after, c.names), _multipliers(rounds, c))
+        after["constraints"] = cons.report(c, per_entry(after, c.names), found.multipliers)
         before["constraints"] = cons.report(c, per_entry(before, c.names), np.zeros(len(c.names)))
         if not all(v["satisfied"] for v in after["constraints"].values()):
             status = "infeasible"
@@ -332,7 +334,7 @@ def tune(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objecti
     return TuneResult(controller=tuned, start=prep.template, history=history, metrics={"before": before, "after": after},
                       settings=prep.settings, status=status, evaluations=evaluations,
                       rollouts=evaluations * len(prep.entries), wall_time=time.perf_counter() - start,
-                      compile_time=outs[0].compile_time, backoffs=int(outs[0].backoffs[0]), rounds=tuple(rounds))
+                      compile_time=outs[0].compile_time, backoffs=int(outs[0].backoffs[0]), rounds=tuple(found.rounds))
 
 
 def _history(prep: Prepared, outs) -> dict:
@@ -346,12 +348,6 @@ def _history(prep: Prepared, outs) -> dict:
     return history
 
 
-def _multipliers(rounds, c: cons.Constraints) -> np.ndarray:
-    """The multipliers after the last round (the estimate of the constraints' shadow prices)."""
-    last = rounds[-1]
-    return np.maximum(0.0, last.multipliers + last.rho * last.g)
-
-
 def _round_checkpoint(checkpoint: Checkpoint | None, k: int) -> Checkpoint | None:
     if checkpoint is None or k == 0:
         return checkpoint
@@ -359,53 +355,42 @@ def _round_checkpoint(checkpoint: Checkpoint | None, k: int) -> Checkpoint | Non
     return checkpoint._replace(path=path.with_name(f"{path.stem}.round{k}{path.suffix}"))
 
 
-def _rounds(prep: Prepared, theta0, checkpoint, signature: str, reporter) -> tuple[list, list, np.ndarray]:
-    """The optimisation: one run of the loop without constraints; with them, the augmented Lagrangian's
-    rounds (:mod:`tuning.constraints`).  A round starts from the previous round's gains, except after a
-    round that left the violation within 10 % of the round before's (stuck): then from the best
-    feasible gains met so far (the start's, if it is feasible) — where the peak metrics plateau (a body
-    held rigid), the penalty has no slope to pull an infeasible iterate back.  Returns the loop's outcomes and the
-    rounds (violations, multipliers, ρ) and the gains it ends at: the last round's, or the best
-    feasible ones met if the rounds ran out with the last infeasible."""
+def _optimise(prep: Prepared, theta0, checkpoint, signature: str, reporter, measure) -> cons.Solution:
+    """One run of the loop without constraints; with them, the augmented Lagrangian's rounds
+    (:func:`tuning.constraints.solve`), each a run of the loop with that round's multipliers and ρ
+    (round ``k`` > 0 checkpointed beside the first).  ``measure(theta)``: :func:`metrics_at` there."""
     opt, c = prep.settings.optimizer, prep.settings.constraints
     if not c:
         out = loop.run(theta0, prep.data, prep.structure, prep.method, stopping(opt), callback=reporter,
                        checkpoint=checkpoint, signature=signature)
-        return [out], [], out.theta[0]
+        return cons.Solution([out], [], out.theta[0], np.zeros(0))
+
+    def run_round(k, theta, multipliers, rho):
+        data = prep.data._replace(multipliers=jnp.asarray(multipliers), rho=jnp.asarray(rho))
+        sig = signature + json.dumps({"round": k, "multipliers": multipliers.tolist(), "rho": rho,
+                                      "from": np.asarray(theta).tolist()})
+        return loop.run(jnp.asarray(theta), data, prep.structure, prep.method, stopping(opt), callback=reporter,
+                        checkpoint=_round_checkpoint(checkpoint, k), signature=sig)
 
     def assess(theta):
-        m = metrics_at(prep, theta)
+        m = measure(theta)
         return c.values(per_entry(m, c.names)), m["cost"]
 
-    g0, cost0 = assess(theta0)
-    previous = float(np.max(np.maximum(g0, 0.0)))
-    feasible = (np.asarray(theta0), cost0) if previous <= c.tol else None
-    lam, rho = np.zeros(len(c.names)), cons.RHO0
-    theta, outs, rounds = jnp.asarray(theta0), [], []
-    for k in range(c.max_rounds):
-        data = prep.data._replace(multipliers=jnp.asarray(lam), rho=jnp.asarray(rho))
-        sig = signature + json.dumps({"round": k, "multipliers": lam.tolist(), "rho": rho,
-                                      "from": np.asarray(theta).tolist()})
-        out = loop.run(theta, data, prep.structure, prep.method, stopping(opt), callback=reporter,
-                       checkpoint=_round_checkpoint(checkpoint, k), signature=sig)
-        outs.append(out)
-        theta = jnp.asarray(out.theta[0])
-        g, cost = assess(theta)
-        rounds.append(cons.Round(g, lam.copy(), rho))
-        violation = float(np.max(np.maximum(g, 0.0)))
-        if violation <= c.tol and (feasible is None or cost < feasible[1]):
-            feasible = (np.asarray(theta), cost)
-        stuck = k > 0 and violation > c.tol and violation >= 0.9 * previous
-        lam, rho, done = cons.next_round(c, g, lam, rho, previous)
-        previous = violation
-        if done:
-            break
-        if stuck and feasible is not None:
-            theta = jnp.asarray(feasible[0])
-    else:  # the rounds ran out: end at the best feasible gains if the last round's are not
-        if previous > c.tol and feasible is not None:
-            return outs, rounds, np.asarray(feasible[0])
-    return outs, rounds, np.asarray(outs[-1].theta[0])
+    return cons.solve(c, theta0, run_round, assess)
+
+
+def memoised_metrics(prep: Prepared):
+    """:func:`metrics_at` of ``prep`` that evaluates each point once (the rounds assess the start and
+    the end, which the result reports again)."""
+    measured: dict = {}
+
+    def measure(theta) -> dict:
+        key = np.asarray(theta, float).tobytes()
+        if key not in measured:
+            measured[key] = metrics_at(prep, theta)
+        return measured[key]
+
+    return measure
 
 
 def stopping(optimizer: optimize.Optimizer) -> loop.Stopping:

@@ -217,7 +217,7 @@ def parse_constraints(items) -> dict:
 def tune(args) -> int:
     """``vbi-jax tune``: gains tuned by gradients into tune.json and figures."""
     vehicle, bridge = vj.paper_bogie(), vj.paper_bridge()
-    constraints = tuning.constraints.parse(parse_constraints(args.constraint) or None)  # checked before compiling
+    constraints = parse_constraints(args.constraint) or None  # tune checks them by name before compiling
     kmh, case = _tune_speeds(args)
     if not math.isinf(args.force_limit):
         check_positive("--force-limit", args.force_limit)
@@ -234,7 +234,7 @@ def tune(args) -> int:
     result = tuning.tune(vehicle, bridge, start, speeds=kmh * KMH, run=run_from_args(args, window=args.window),
                          objective=objective, gains=tuning.Gains(per_actuator=args.per_actuator),
                          optimizer=tuning.Optimizer(args.optimizer, args.max_steps, args.rtol, gradient=args.gradient),
-                         scenarios=scenarios, constraints=constraints or None, progress=not args.quiet,
+                         scenarios=scenarios, constraints=constraints, progress=not args.quiet,
                          checkpoint=tuning.Checkpoint(checkpoint, args.checkpoint_every, args.resume))
     reference = vj.paper_pid() if args.controller != "pid" else None
     paths = write_tune(result, out, vehicle, bridge, reference=reference, label=f"tuned {args.controller}")
