@@ -78,3 +78,22 @@ def test_cli_refuses_run_flags_next_to_a_config(tmp_path, capsys):
     path = [p for p in CONFIGS if p.stem == "paper_pid"][0]
     rc = main(["simulate", "--config", str(path), "--speed-kmh", "200", "--out", str(tmp_path / "x")])
     assert rc == 2 and "--speed-kmh" in capsys.readouterr().err
+
+
+def test_sensors_and_actuator_limits_from_a_scenario(tmp_path):
+    p = tmp_path / "realistic.toml"
+    p.write_text("[controller]\ntype = 'skyhook'\nc_sky = 2e4\nforce_limit = 2000.0\ntau = 5e-3\norder = 2\n"
+                 "rate_limit = 2e5\nstroke_limit = 0.03\nbump_damping = 1e3\n"
+                 "[sensors]\nsample_rate = 500.0\ndelay = 2\nseed = 4\n[sensors.accelerometer]\nnoise_density = 2e-4\n"
+                 "[run]\nspeed_kmh = 200\ndt = 1e-4\n")
+    sc = config.load(p)
+    c = sc.controller
+    assert c.actuator.order == 2 and c.actuator.rate_limit == 2e5 and c.actuator.bump_stop.clearance == 0.03
+    assert c.actuator.bump_stop.damping == 1e3 and c.actuator.bump_stop.stiffness == vj.BumpStop(0.03).stiffness
+    s = c.sensors
+    assert (s.sample_rate, s.delay, int(s.seed), s.accelerometer.noise_density) == (500.0, 2, 4, 2e-4)
+    assert s.accelerometer.bias == vj.Sensors().accelerometer.bias  # unnamed keys keep the defaults
+    assert s.deflection == vj.Sensors().deflection and sc.names["sensors"] == "measured"
+    passive = tmp_path / "passive.toml"
+    passive.write_text("[controller]\ntype = 'passive'\nstroke_limit = 0.02\n")
+    assert config.load(passive).controller.actuator.bump_stop.clearance == 0.02

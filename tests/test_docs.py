@@ -50,13 +50,25 @@ def test_readme_tuning_example_runs():
 def test_readme_train_example_runs():
     text = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, re.S)
-    code = blocks[0].split("grad =")[0] + blocks[2]
+    code = blocks[0].split("grad =")[0] + next(b for b in blocks if "zeng2014_train" in b)
     # two speeds of its range (the same compiled rollout; the full range is the same code, longer)
     code = code.replace("np.arange(150, 425, 25) / 3.6", "np.array([250.0, 350.0]) / 3.6")
     namespace: dict = {}
     exec(compile(code, "README.md", "exec"), namespace)
     res = namespace["res"]
     assert res.max_car_acc.shape == (2, 8) and np.all(res.max_deck_acc < 3.5)
+
+
+def test_readme_hardware_example_runs():
+    # The realistic-control block after the first: the same calls on short crossings and one iteration.
+    text = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    code = blocks[0].split("grad =")[0] + "import tuning\n" + next(b for b in blocks if "vj.Sensors()" in b)
+    code = code.replace("seeds=[0],", "seeds=[0], run=vj.Run(duration=0.3), optimizer=tuning.Optimizer(max_steps=1),")
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    g = namespace["r"].generalisation()
+    assert set(g) == {"training_before", "training", "validation_before", "validation", "gap"}
 
 
 def test_readme_is_a_first_page():

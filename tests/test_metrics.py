@@ -25,7 +25,9 @@ def test_the_catalogue_is_consistent():
 def crossing():
     # a car with PID on its primaries behind a limiting actuator: every signal has several columns
     car = vj.zeng2014_trailer_car()
-    pid = vj.PID(2e5, 1e4, 5e4, vj.Actuator(force_limit=30.0, tau=2e-3))
+    # and a bump stop close enough to be hit
+    pid = vj.PID(2e5, 1e4, 5e4, vj.Actuator(force_limit=30.0, tau=2e-3,
+                                            bump_stop=vj.BumpStop(clearance=1e-4, stiffness=1e6, damping=1e3)))
     return vj.plan(car, vj.zeng2014_bridge(0.01), pid, speed=70.0, run=vj.Run(dt=2e-4, duration=0.9))
 
 
@@ -54,7 +56,9 @@ def _defined(traj, window, actuator):
     wb = rms(comfort.weight(traj.body_acc, dt, "Wb"))
     dq = np.asarray(traj.wheel_load_ratio)
     power = np.asarray(traj.actuator_power)
-    return {"max_wheel_load": peak(dq), "max_wheel_unloading": np.max(np.maximum(-dq[sel], 0), axis=0),
+    stop = actuator.bump_stop
+    contact = np.zeros_like(power) if stop is None else (np.abs(np.asarray(traj.actuator_stroke)) > stop.clearance)
+    return {"max_bump_force": peak(traj.bump_force), "bump_contact_time": np.sum(contact[sel], axis=0) * dt,"max_wheel_load": peak(dq), "max_wheel_unloading": np.max(np.maximum(-dq[sel], 0), axis=0),
             "max_power": peak(power), "mean_power": np.mean(np.maximum(power[sel], 0), axis=0), "rms_stroke": rms(stroke),
             "max_body_disp": peak(traj.body_disp), "max_body_acc": peak(traj.body_acc), "max_midspan": peak(traj.midspan),
             "max_force": peak(traj.force), "max_car_acc": peak(traj.car_acc), "max_deck_acc": peak(deck),
@@ -76,6 +80,7 @@ def test_in_loop_metrics_are_their_definitions(crossing, history, chunk):
         rel = 1e-8 if name in COMFORT else 1e-10
         np.testing.assert_allclose(np.asarray(got[name]), value, rtol=rel, atol=1e-300, err_msg=name)
     assert float(np.asarray(got["force_excess"]).max()) > 0  # the limit is reached
+    assert 0 < float(np.asarray(got["bump_contact_time"]).max()) < 0.7  # and the stop, part of the time
     t = np.asarray(history.t)
     for name in PEAKS:  # the instant of each peak is a sample inside the window, where the peak is
         assert np.all((np.asarray(got[f"t_{name}"]) >= window[0]) & (np.asarray(got[f"t_{name}"]) <= window[1])), name

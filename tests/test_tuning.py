@@ -59,8 +59,9 @@ def test_every_objective_gradient_matches_central_differences():
     jac = np.asarray(jax.jacrev(f)(jnp.asarray(theta)))
     fd = central_fd(f, theta, 1e-5)
     for row, name in enumerate(("force_excess",) + names):
-        if name == "force_excess":
-            assert np.all(jac[row] == 0) and np.all(fd[row] == 0)  # the limit (1 MN) is never reached
+        if name in ("force_excess", "max_bump_force", "bump_contact_time"):
+            # the limit (1 MN) is never reached, and there is no bump stop
+            assert np.all(jac[row] == 0) and np.all(fd[row] == 0)
             continue
         err = np.linalg.norm(jac[row] - fd[row]) / np.linalg.norm(fd[row])
         assert err < 1e-6, (name, jac[row], fd[row], err)

@@ -1,7 +1,8 @@
 """tuning: automatic gain optimisation for vbi-jax controllers, by gradients through the rollout.
 
 ``tune(vehicle, bridge, controller, speeds=...)`` returns a :class:`TuneResult` whose
-``.controller`` (with its actuator) is ready for ``vbi_jax.simulate``; ``pareto`` traces the
+``.controller`` (with its actuator) is ready for ``vbi_jax.simulate``, measured on a held-out
+:class:`Holdout` set where one is given; ``pareto`` traces the
 comfort-versus-force front over a range of force limits.  The option objects: :class:`Gains` (which
 gains, bounds, per actuator), :class:`Optimizer`, :class:`Checkpoint` and the objective
 (:class:`Objective`, or a string such as ``"rms_body_acc+1e-5*rms_force"``); the crossings are a
@@ -18,8 +19,9 @@ from .objectives import Objective, parse, weighted
 from .optimize import Optimizer
 from .pareto import ParetoResult, pareto
 from .problem import scenario_grid
-from .tuner import Settings, TuneResult, tune
+from .result import Settings, TuneResult
+from .tuner import Holdout, tune
 
-__all__ = ["tune", "TuneResult", "Settings", "Constraints", "pareto", "ParetoResult", "Gains", "Optimizer", "Checkpoint",
+__all__ = ["tune", "Holdout", "TuneResult", "Settings", "Constraints", "pareto", "ParetoResult", "Gains", "Optimizer", "Checkpoint",
            "objectives", "Objective", "parse", "weighted", "GainSpace", "gain_space", "default_gains",
            "scenario_grid"]

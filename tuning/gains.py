@@ -9,6 +9,10 @@ outside the bounds.
 A :class:`GainSpace` is hashable (a static, compile-time choice); the coordinates ``θ``
 are one flat float array of ``n_gains × width`` entries (``width`` = 1 for gains shared by
 all actuators, ``n_axles`` for per-actuator gains).
+
+A state-feedback matrix (:class:`~vbi_jax.ObserverFeedback`'s ``K``) has entries of either sign: it
+is tuned relative to its start, ``K_ij = K⁰_ij (1 + θ_ij)`` over its nonzero entries (``θ = 0`` is the
+start, a step is a fraction of each entry; the zero entries, the observer's bias columns, stay zero).
 """
 
 from __future__ import annotations
@@ -27,12 +31,17 @@ TUNABLE = {
     vj.PID: ("kp", "ki", "kd"),
     vj.SMC: ("alpha", "k", "phi"),
     vj.Skyhook: ("c_sky",),
+    vj.ObserverFeedback: ("K",),
 }
 """The gains each controller type can tune."""
 
-UNITS = {"kp": "N/m", "ki": "N/(m·s)", "kd": "N·s/m", "alpha": "1/s", "k": "N", "phi": "m/s", "c_sky": "N·s/m"}
+UNITS = {"kp": "N/m", "ki": "N/(m·s)", "kd": "N·s/m", "alpha": "1/s", "k": "N", "phi": "m/s", "c_sky": "N·s/m",
+         "K": "N per state unit"}
 
 NAMES = {"pid": vj.PID, "smc": vj.SMC, "skyhook": vj.Skyhook}
+
+MATRIX_GAINS = ("K",)
+"""Gains tuned relative to their start over their nonzero entries (signed matrices)."""
 
 
 class Gains(NamedTuple):
@@ -54,13 +63,34 @@ def default_gains(controller) -> tuple[str, ...]:
     return names
 
 
+class Matrix(NamedTuple):
+    """A signed matrix gain tuned relative to its start: its ``shape``, the flat indices ``tuned`` of its
+    nonzero entries and ``start`` (every entry, flattened)."""
+
+    shape: tuple[int, ...]
+    tuned: tuple[int, ...]
+    start: tuple[float, ...]
+
+    def value(self, theta):
+        base = jnp.asarray(self.start)
+        idx = jnp.asarray(self.tuned)
+        return jnp.reshape(base.at[idx].set(base[idx] * (1.0 + theta)), self.shape)
+
+    def coordinates(self, value) -> np.ndarray:
+        flat = np.ravel(np.asarray(value, dtype=float))
+        start = np.asarray(self.start)[list(self.tuned)]
+        return flat[list(self.tuned)] / start - 1.0
+
+
 class GainSpace(NamedTuple):
-    """``names``: the tuned gains; ``width``: 1 (shared) or the number of actuators;
-    ``bounds``: per name ``(lo, hi)`` or ``None`` (unbounded log map)."""
+    """``names``: the tuned gains; ``width``: 1 (shared) or the number of actuators (for a matrix gain,
+    its tuned entries); ``bounds``: per name ``(lo, hi)`` or ``None`` (unbounded log map); ``matrix``:
+    the :class:`Matrix` of a matrix gain (then ``names`` is that one name), else ``None``."""
 
     names: tuple[str, ...]
     width: int
     bounds: tuple[tuple[float, float] | None, ...]
+    matrix: Matrix | None = None
 
     @property
     def size(self) -> int:
@@ -71,6 +101,8 @@ class GainSpace(NamedTuple):
 
     def values(self, theta) -> dict:
         """``{name: gain}`` from the coordinates ``θ`` (scalars when shared, (width,) otherwise)."""
+        if self.matrix is not None:
+            return {self.names[0]: self.matrix.value(theta)}
         out = {}
         for name, part, bound in zip(self.names, self._split(theta), self.bounds):
             if bound is None:
@@ -87,6 +119,8 @@ class GainSpace(NamedTuple):
 
     def coordinates(self, controller) -> np.ndarray:
         """The coordinates ``θ`` of ``controller``'s gains (inverse of :meth:`values`)."""
+        if self.matrix is not None:
+            return self.matrix.coordinates(getattr(controller, self.names[0]))
         parts = []
         for name, bound in zip(self.names, self.bounds):
             g = np.broadcast_to(np.asarray(getattr(controller, name), dtype=float), (self.width,))
@@ -107,8 +141,10 @@ def gain_space(controller, n_axles: int, choice: Gains = Gains()) -> GainSpace:
         raise ValueError(f"Gains.per_actuator must be True or False, got {per_actuator!r}")
     kind = type(controller)
     if kind not in TUNABLE:
-        raise ValueError(f"controller must be a PID, SMC or Skyhook to be tuned, got {kind.__name__} "
-                         f"(choose from {', '.join(NAMES)})")
+        raise ValueError(f"controller must be a PID, SMC, Skyhook or ObserverFeedback to be tuned, got "
+                         f"{kind.__name__} (choose from {', '.join(NAMES)})")
+    if kind is vj.ObserverFeedback:
+        return _matrix_space(controller, choice)
     allowed = TUNABLE[kind]
     names = default_gains(controller) if gains is None else tuple(gains)
     if isinstance(gains, str):
@@ -152,3 +188,19 @@ def gain_space(controller, n_axles: int, choice: Gains = Gains()) -> GainSpace:
             bound = (lo, hi)
         spec.append(bound)
     return GainSpace(names, width, tuple(spec))
+
+
+def _matrix_space(controller, choice: Gains) -> GainSpace:
+    """The space of an :class:`~vbi_jax.ObserverFeedback`'s ``K``: its nonzero entries, relative."""
+    if choice.names is not None and tuple([choice.names] if isinstance(choice.names, str) else choice.names) != ("K",):
+        raise ValueError(f"gains: an ObserverFeedback tunes its state-feedback gain 'K' only, got {choice.names!r}")
+    if choice.bounds or choice.per_actuator:
+        raise ValueError("gains: an ObserverFeedback's K is tuned relative to its start, without bounds or "
+                         "per_actuator")
+    K = np.asarray(controller.K, dtype=float)
+    if not np.all(np.isfinite(K)):
+        raise ValueError("ObserverFeedback.K must be finite to be tuned")
+    tuned = tuple(int(i) for i in np.flatnonzero(np.ravel(K)))
+    if not tuned:
+        raise ValueError("ObserverFeedback.K is all zeros: nothing to tune (start from vbi_jax.lqg.lqg)")
+    return GainSpace(("K",), len(tuned), (None,), Matrix(K.shape, tuned, tuple(float(v) for v in np.ravel(K))))

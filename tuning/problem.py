@@ -1,6 +1,6 @@
 """The tuning problem: a grid of crossings, and its cost as a differentiable function of the gains.
 
-A problem is a set of *entries* — (vehicle, bridge, speed[, track]) — each simulated over its own
+A problem is a set of *entries* — (vehicle, bridge, speed, and a track and a noise seed where given) — each simulated over its own
 duration with the same time step and controller.  Entries of similar length are stacked into
 *groups*; each group is one vmapped rollout of a fixed number of steps (its longest entry's), every
 entry's metrics taken over its own samples and window (so each equals ``vj.simulate`` at its speed).
@@ -38,7 +38,7 @@ from .objectives import Objective
 class Group(NamedTuple):
     """Stacked entries of one group (leading axis B, absent when the group has one entry): ``window``
     (t0, t1) [s], ``n_valid`` each entry's own samples; ``track`` the entries' rail profiles (tables on
-    one grid) or None on smooth track."""
+    one grid) or None on smooth track; ``seed`` the entries' sensor-noise seeds (uint32) or None."""
 
     vehicle: Any
     bridge: Any
@@ -46,6 +46,7 @@ class Group(NamedTuple):
     window: Any
     n_valid: Any
     track: Any = None
+    seed: Any = None
 
 
 class Data(NamedTuple):
@@ -83,7 +84,8 @@ class Structure(NamedTuple):
 
 class Entry(NamedTuple):
     """One crossing: ``scenario`` index, parameters, speed [m/s], its steps and window [s]; ``track_index``
-    into the problem's profiles (None: smooth) and ``track`` the profile as run (a table)."""
+    into the problem's profiles (None: smooth) and ``track`` the profile as run (a table); ``seed`` the
+    sensors' noise seed of this entry (None: the controller's own)."""
 
     scenario: int
     vehicle: Any
@@ -93,15 +95,18 @@ class Entry(NamedTuple):
     window: tuple[float, float]
     track_index: int | None = None
     track: Any = None
+    seed: int | None = None
 
 
-def make_entries(scenarios, controller, speeds, run: vj.Run, tracks=None) -> tuple[list[Entry], int]:
-    """Check every (vehicle, bridge, speed[, track]) against the simulator's own checks; returns the
+def make_entries(scenarios, controller, speeds, run: vj.Run, tracks=None, seeds=None) -> tuple[list[Entry], int]:
+    """Check every (vehicle, bridge, speed, track where given, seed where given) against the simulator's own checks; returns the
     entries and the control period in steps.  ``tracks``: rail profiles (each entry runs on every one;
     the average over fixed samples is a deterministic cost), tabulated on one grid that covers every
-    entry's travel.  Raises ``ValueError`` by name before anything is compiled."""
+    entry's travel; ``seeds``: sensor-noise seeds (each entry runs with every one).  Raises
+    ``ValueError`` by name before anything is compiled."""
     entries, every = [], None
     track_ids = [None] if not tracks else list(range(len(tracks)))
+    seed_list = [None] if not seeds else list(seeds)
     for index, (vehicle, bridge) in enumerate(scenarios):
         every = check_model(vehicle, bridge, controller, run.dt, run.n_modes)
         for speed in speeds:
@@ -115,7 +120,8 @@ def make_entries(scenarios, controller, speeds, run: vj.Run, tracks=None) -> tup
             t1 = min(t1, (n_steps - 0.5) * run.dt)
             check_window_samples(run.window, t0, t1, n_steps, run.dt, speed)
             for k in track_ids:
-                entries.append(Entry(index, vehicle, bridge, float(speed), n_steps, (t0, t1), k))
+                for seed in seed_list:
+                    entries.append(Entry(index, vehicle, bridge, float(speed), n_steps, (t0, t1), k, seed=seed))
     if tracks:
         for t in tracks:
             check_track(t)
@@ -142,7 +148,7 @@ def build(entries: list[Entry], grouped: list[list[Entry]], template, space: Gai
     groups, n_steps, batched = [], [], []
     for members in grouped:
         fields = [(e.vehicle, e.bridge, jnp.asarray(e.speed), jnp.asarray(e.window), jnp.asarray(e.n_steps, jnp.int32),
-                   e.track) for e in members]
+                   e.track, None if e.seed is None else jnp.asarray(e.seed, jnp.uint32)) for e in members]
         one = len(members) == 1
         groups.append(Group(*(fields[0] if one else [_stack(col) if col[0] is not None else None
                                                       for col in zip(*fields)])))
@@ -168,8 +174,10 @@ def entry_metrics(theta, data: Data, structure: Structure, names: tuple[str, ...
     zeros = (jnp.zeros((structure.body_dofs,)), jnp.zeros((structure.body_dofs,)))
     outs = []
     for group, n_steps, batched in zip(data.groups, structure.n_steps, structure.batched):
-        def one(vehicle, bridge, speed, window, n_valid, track=None, n_steps=n_steps):
-            crossing = Crossing(vehicle, bridge, controller, speed, data.dt, zeros, track, data.approach,
+        def one(vehicle, bridge, speed, window, n_valid, track=None, seed=None, n_steps=n_steps):
+            c = controller if seed is None else dataclasses.replace(
+                controller, sensors=dataclasses.replace(controller.sensors, seed=seed))
+            crossing = Crossing(vehicle, bridge, c, speed, data.dt, zeros, track, data.approach,
                                 structure.control_every, n_valid, n_steps=n_steps, n_modes=structure.n_modes)
             return rollout(crossing, vj.Metrics(window=window, names=names), structure.executor)
 

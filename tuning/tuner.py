@@ -18,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -41,97 +40,10 @@ from . import constraints as cons
 from . import objectives as obj
 from . import loop, optimize, problem
 from .checkpoint import Checkpoint
-from .gains import TUNABLE, UNITS as GAIN_UNITS, Gains, GainSpace, gain_space
+from .gains import TUNABLE, Gains, GainSpace, gain_space
+from .result import Settings, TuneResult
 
 METRIC_NAMES = obj.TERMS
-
-
-class Settings(NamedTuple):
-    """A tuning problem as run, in the option objects it was given (resolved: the gradient mode, the
-    gains tuned, the number of groups)."""
-
-    run: vj.Run
-    speeds: tuple
-    objective: obj.Objective
-    actuator: vj.Actuator
-    space: GainSpace
-    per_actuator: bool
-    optimizer: optimize.Optimizer
-    n_scenarios: int
-    n_tracks: int
-    entries: int
-    groups: int
-    constraints: cons.Constraints = cons.NONE
-
-    def to_json(self) -> dict:
-        """The settings as plain JSON values (SI units; the keys ``tune.json`` has always carried, and
-        ``constraints`` ``{metric: limit}`` with ``constraint_tol`` when there are any)."""
-        o, a, opt, run = self.objective, self.actuator, self.optimizer, self.run
-        unlimited = a.force_limit is None or math.isinf(float(a.force_limit))
-        extra = ({"constraints": dict(zip(self.constraints.names, self.constraints.limits)),
-                  "constraint_tol": self.constraints.tol} if self.constraints else {})
-        return {**extra, "objective": o.describe(), "objective_units": o.units,
-                "window": run.window if isinstance(run.window, str) else list(run.window),
-                "speeds_m_s": list(self.speeds), "speeds_kmh": [v * 3.6 for v in self.speeds],
-                "n_scenarios": self.n_scenarios, "reduction": o.reduction,
-                "temperature": o.temperature if o.reduction == "softmax" else None,
-                "force_limit_N": None if unlimited else float(a.force_limit), "tau_s": float(a.tau),
-                "period_s": a.period, **a.bandwidth(run.dt), "penalty": o.penalty, "gains": list(self.space.names),
-                "gain_units": {n: GAIN_UNITS[n] for n in self.space.names}, "per_actuator": self.per_actuator,
-                "bounds": {n: list(b) for n, b in zip(self.space.names, self.space.bounds) if b is not None},
-                "optimizer": opt.method, "gradient": opt.gradient, "max_steps": opt.max_steps, "rtol": opt.rtol,
-                "learning_rate": opt.learning_rate if opt.method == "adam" else None, "dt_s": run.dt,
-                "n_modes": run.n_modes, "groups": self.groups, "entries": self.entries, "n_tracks": self.n_tracks,
-                "approach_m": run.approach}
-
-
-class TuneResult(NamedTuple):
-    """The outcome of :func:`tune`.
-
-    ``controller``: the tuned controller (best accepted iterate, with its actuator), ready for
-    ``vj.simulate``; ``start``: the controller tuning started from; ``history``: per iteration
-    ``cost`` [objective units], ``grad_norm`` (of the cost w.r.t. the log-gains), ``evaluations``
-    (cumulative cost-and-gradient evaluations), ``accepted``, and ``gains`` ``{name: (iterations,) or
-    (iterations, width)}`` (with constraints also ``round``, the augmented-Lagrangian round of each
-    iteration, whose ``cost`` is the round's merit: the cost times ``exp ψ``); ``metrics``: ``{"before":
-    ..., "after": ...}``, each ``{"cost", "entries": [per (scenario, speed[, track]): speed, scenario
-    and every objective term], "mean": {term: mean over entries}}`` (with constraints also
-    ``"constraints"``: :func:`tuning.constraints.report`, which says which bind); ``settings``: the
-    :class:`Settings`; ``status``: ``"converged"``, ``"max_steps"``, ``"stalled"`` or, when a
-    constraint is still violated by more than its tolerance, ``"infeasible"``; ``evaluations``;
-    ``rollouts`` = evaluations × entries; ``wall_time`` and ``compile_time`` [s]; ``backoffs``: gain
-    halvings applied to make a destabilising start finite; ``rounds``: per augmented-Lagrangian round
-    its violations ``g``, multipliers and ρ (empty without constraints).
-    """
-
-    controller: Any
-    start: Any
-    history: dict
-    metrics: dict
-    settings: Settings
-    status: str
-    evaluations: int
-    rollouts: int
-    wall_time: float
-    compile_time: float
-    backoffs: int
-    rounds: tuple = ()
-
-    def gains(self) -> dict:
-        """The tuned gains ``{name: float or list}``."""
-        return {n: plain(getattr(self.controller, n)) for n in self.settings.space.names}
-
-    def to_json(self) -> dict:
-        """Everything as plain JSON-ready values (non-finite numbers as ``None``)."""
-        hist = {k: plain(v) for k, v in self.history.items() if k != "gains"}
-        hist["gains"] = {k: plain(v) for k, v in self.history["gains"].items()}
-        return {"controller": type(self.controller).__name__, "status": self.status,
-                "start_gains": {n: plain(getattr(self.start, n)) for n in self.settings.space.names},
-                "tuned_gains": self.gains(), "settings": plain(self.settings.to_json()), "metrics": plain(self.metrics),
-                "evaluations": self.evaluations, "rollouts": self.rollouts, "wall_time_s": self.wall_time,
-                "compile_time_s": self.compile_time, "backoffs": self.backoffs, "history": hist,
-                **({"rounds": [{"violation": r.g.tolist(), "multipliers": r.multipliers.tolist(), "rho": r.rho}
-                                for r in self.rounds]} if self.rounds else {})}
 
 
 def _speeds(speeds) -> tuple[float, ...]:
@@ -170,14 +82,19 @@ def _scenarios(vehicle, bridge, scenarios) -> list:
 def _template(controller):
     """The controller tuning starts from, its actuator checked: a force limit is required."""
     if not isinstance(controller, tuple(TUNABLE)):
-        raise ValueError(f"controller must be a PID, SMC or Skyhook to be tuned, got {type(controller).__name__}")
+        raise ValueError(f"controller must be a PID, SMC, Skyhook or ObserverFeedback to be tuned, got "
+                         f"{type(controller).__name__}")
     if controller.actuator.force_limit is None:
         raise ValueError("controller.actuator.force_limit is required [N] (> 0): the tuned gains must respect an "
                          "actuator limit, e.g. vj.paper_pid(actuator=vj.Actuator(force_limit=1000.0)). "
                          "Actuator(force_limit=math.inf) tunes without one (the optimum then holds the body "
                          "rigidly with forces no actuator delivers)")
     a = controller.actuator
-    return dataclasses.replace(controller, actuator=vj.Actuator(float(a.force_limit), float(a.tau), a.period))
+    real = {name: None if getattr(a, name) is None else float(getattr(a, name)) for name in ("force_limit", "rate_limit")}
+    stop = a.bump_stop
+    if stop is not None:
+        stop = vj.BumpStop(float(stop.clearance), float(stop.stiffness), float(stop.damping))
+    return dataclasses.replace(controller, actuator=dataclasses.replace(a, tau=float(a.tau), bump_stop=stop, **real))
 
 
 class Prepared(NamedTuple):
@@ -193,9 +110,34 @@ class Prepared(NamedTuple):
     settings: Settings
 
 
+def _seeds(seeds, template):
+    """``None`` or a non-empty list of noise seeds (integers in [0, 2³²)), for a controller with sensors."""
+    if seeds is None:
+        return None
+    values = list(np.atleast_1d(seeds)) if not isinstance(seeds, (str, bytes)) else None
+    if not values or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) and 0 <= int(v) < 2**32
+                             for v in values):
+        raise ValueError(f"seeds must be a non-empty list of integers in [0, 2**32) (sensor-noise seeds), got {seeds!r}")
+    if vj.sensors.sensors_of(template) is None:
+        raise ValueError("seeds: the controller has no sensors (sensors=None measures exactly, without noise)")
+    return [int(v) for v in values]
+
+
+class Holdout(NamedTuple):
+    """A held-out validation set for :func:`tune`: other ``speeds`` [m/s], ``scenarios`` ((vehicle,
+    bridge) pairs, e.g. ±10 % body mass), rail profiles ``tracks`` and sensor-noise ``seeds`` than the
+    training set's (each ``None``: the training set's).  The tuned controller is measured on it, not
+    tuned on it: ``TuneResult.metrics["validation"]``."""
+
+    speeds: Any = None
+    scenarios: Any = None
+    tracks: Any = None
+    seeds: Any = None
+
+
 def prepare(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objective=obj.DEFAULT,
             gains: Gains = Gains(), optimizer: optimize.Optimizer = optimize.Optimizer(), scenarios=None,
-            tracks=None, constraints=None) -> Prepared:
+            tracks=None, constraints=None, seeds=None) -> Prepared:
     """Validate every argument of :func:`tune` (``ValueError`` naming the parameter, before compiling)."""
     template = _template(controller)
     if not isinstance(run, vj.Run):
@@ -210,7 +152,8 @@ def prepare(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), obje
     scenarios = _scenarios(vehicle, bridge, scenarios)
     n_actuators = scenarios[0][0].n_actuators if isinstance(scenarios[0][0], VEHICLE_TYPES) else 0
     tracks = _tracks(tracks)
-    entries, every = problem.make_entries(scenarios, template, speeds, run, tracks)
+    seeds = _seeds(seeds, template)
+    entries, every = problem.make_entries(scenarios, template, speeds, run, tracks, seeds)
     space = gain_space(template, n_actuators, gains)
     if len({(jax.tree_util.tree_structure(e.vehicle), tuple(np.shape(x) for x in jax.tree_util.tree_leaves(e.vehicle)))
             for e in entries}) > 1:
@@ -223,7 +166,8 @@ def prepare(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), obje
     settings = Settings(run=run, speeds=speeds, objective=objective, actuator=template.actuator, space=space,
                         per_actuator=bool(gains.per_actuator), optimizer=optimizer, n_scenarios=len(scenarios),
                         n_tracks=len(tracks) if tracks else 0, entries=len(entries), groups=len(grouped),
-                        constraints=constraints)
+                        constraints=constraints, sensors=vj.sensors.sensors_of(template),
+                        n_seeds=len(seeds) if seeds else 0)
     order = [e for group in grouped for e in group]  # the entries in the order the cost sees them
     return Prepared(template, space, data, structure, optimizer.method_settings(), entries, order, settings)
 
@@ -237,10 +181,11 @@ def metrics_at(prepared: Prepared, theta) -> dict:
     entries = []
     for i, e in enumerate(prepared.order):
         row = {"scenario": e.scenario, "speed_m_s": e.speed, "speed_kmh": e.speed * 3.6, "track": e.track_index,
-               "objective": float(j[i]), "force_excess": float(excess[i])}
+               **({} if e.seed is None else {"seed": e.seed}), "objective": float(j[i]), "force_excess": float(excess[i])}
         row.update({n: float(terms[n][i]) for n in METRIC_NAMES})
         entries.append(row)
-    entries.sort(key=lambda r: (r["scenario"], r["speed_m_s"], -1 if r["track"] is None else r["track"]))
+    entries.sort(key=lambda r: (r["scenario"], r["speed_m_s"], -1 if r["track"] is None else r["track"],
+                                r.get("seed", -1)))
     objective = prepared.settings.objective
     jj = np.asarray(j) * (1 + objective.penalty * np.asarray(excess))
     if objective.reduction == "mean":
@@ -260,7 +205,8 @@ def per_entry(metrics: dict, names) -> dict:
 
 def tune(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objective=obj.DEFAULT,
          gains: Gains = Gains(), optimizer: optimize.Optimizer = optimize.Optimizer(), scenarios=None,
-         tracks=None, constraints=None, checkpoint: Checkpoint | None = None, progress: bool = False) -> TuneResult:
+         tracks=None, constraints=None, seeds=None, validation: Holdout | None = None,
+         checkpoint: Checkpoint | None = None, progress: bool = False) -> TuneResult:
     """Tune ``controller``'s gains on ``vehicle`` crossing ``bridge`` at ``speeds``.
 
     Args:
@@ -284,6 +230,11 @@ def tune(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objecti
       tracks: rail profiles (:mod:`vbi_jax.irregularity`; one Profile or a list): every (scenario,
         speed) entry runs on each, and the cost is reduced over them all — a sample average over fixed
         samples, so the cost stays deterministic.
+      seeds: sensor-noise seeds (for a controller with :class:`~vbi_jax.Sensors`): every entry runs with
+        each, like ``tracks``.
+      validation: a :class:`Holdout` set the result is measured on (not tuned on): its costs before and
+        after are ``metrics["validation"]``, and :meth:`TuneResult.generalisation` compares them with
+        the training costs.
       constraints: upper limits ``{metric: limit}`` (metrics of :data:`tuning.objectives.TERMS`, SI
         units, e.g. ``{"max_stroke": 0.03, "max_wheel_unloading": 0.6, "max_force": 900.0}``) that must
         hold on every entry, or a :class:`~tuning.constraints.Constraints` (with its tolerance and
@@ -302,12 +253,10 @@ def tune(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objecti
     """
     start = time.perf_counter()
     prep = prepare(vehicle, bridge, controller, speeds=speeds, run=run, objective=objective, gains=gains,
-                   optimizer=optimizer, scenarios=scenarios, tracks=tracks, constraints=constraints)
-    if checkpoint is not None and not isinstance(checkpoint, Checkpoint):
-        raise ValueError(f"checkpoint must be a tuning.Checkpoint or None, got {type(checkpoint).__name__}")
-    if checkpoint is not None:
-        checkpoint = checkpoint.checked()
-        io.ensure_dir(Path(checkpoint.path).parent)  # once every input is validated
+                   optimizer=optimizer, scenarios=scenarios, tracks=tracks, constraints=constraints, seeds=seeds)
+    held = _holdout(validation, vehicle, bridge, controller, speeds, run, objective, gains, optimizer, scenarios,
+                    tracks, constraints, seeds)
+    checkpoint = _checkpoint(checkpoint)
     theta0 = prep.space.coordinates(prep.template)
     signature = json.dumps({"settings": plain(prep.settings.to_json()), "controller": type(controller).__name__,
                             "theta0": np.asarray(theta0).tolist(), "problem": problem_digest(prep),
@@ -322,19 +271,68 @@ def tune(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objecti
     tuned = concrete(prep.space.controller(prep.template, jnp.asarray(found.theta)))
     before, after = dict(measure(theta0)), dict(measure(found.theta))  # copies: keys are added below
     history = _history(prep, outs)
-    status = outs[-1].status[0]
-    c = prep.settings.constraints
-    if c:
-        history["round"] = np.concatenate([np.full(len(o.history["cost"]), i) for i, o in enumerate(outs)])
-        after["constraints"] = cons.report(c, per_entry(after, c.names), found.multipliers)
-        before["constraints"] = cons.report(c, per_entry(before, c.names), np.zeros(len(c.names)))
-        if not all(v["satisfied"] for v in after["constraints"].values()):
-            status = "infeasible"
+    status = _constrained(prep.settings.constraints, found, before, after, history) or outs[-1].status[0]
+    metrics = {"before": before, "after": after}
+    if held is not None:
+        metrics["validation"] = validated(held, theta0, found)
     evaluations = int(history["evaluations"][-1])
-    return TuneResult(controller=tuned, start=prep.template, history=history, metrics={"before": before, "after": after},
+    return TuneResult(controller=tuned, start=prep.template, history=history, metrics=metrics,
                       settings=prep.settings, status=status, evaluations=evaluations,
                       rollouts=evaluations * len(prep.entries), wall_time=time.perf_counter() - start,
                       compile_time=outs[0].compile_time, backoffs=int(outs[0].backoffs[0]), rounds=tuple(found.rounds))
+
+
+def _checkpoint(checkpoint):
+    """The checked :class:`~tuning.checkpoint.Checkpoint` (its folder made: every input is validated by now)."""
+    if checkpoint is None:
+        return None
+    if not isinstance(checkpoint, Checkpoint):
+        raise ValueError(f"checkpoint must be a tuning.Checkpoint or None, got {type(checkpoint).__name__}")
+    checkpoint = checkpoint.checked()
+    io.ensure_dir(Path(checkpoint.path).parent)
+    return checkpoint
+
+
+def _constrained(c: cons.Constraints, found: cons.Solution, before: dict, after: dict, history: dict):
+    """With constraints: each iteration's round in ``history``, their report in ``before`` and ``after``,
+    and ``"infeasible"`` if one is still violated at the end (else ``None``)."""
+    if not c:
+        return None
+    history["round"] = np.concatenate([np.full(len(o.history["cost"]), i) for i, o in enumerate(found.outs)])
+    after["constraints"] = cons.report(c, per_entry(after, c.names), found.multipliers)
+    before["constraints"] = cons.report(c, per_entry(before, c.names), np.zeros(len(c.names)))
+    return None if all(v["satisfied"] for v in after["constraints"].values()) else "infeasible"
+
+
+def validated(held: Prepared, theta0, found: cons.Solution) -> dict:
+    """The validation set's metrics at the start and at the tuned gains (with the constraints' report)."""
+    c = held.settings.constraints
+    out = {"before": metrics_at(held, theta0), "after": metrics_at(held, found.theta)}
+    for key in out if c else ():
+        m = out[key]
+        m["constraints"] = cons.report(c, per_entry(m, c.names), found.multipliers if key == "after" else
+                                       np.zeros(len(c.names)))
+    return out
+
+
+def _holdout(validation, vehicle, bridge, controller, speeds, run, objective, gains, optimizer, scenarios, tracks,
+             constraints, seeds) -> Prepared | None:
+    """The validation set's problem (checked with the training set's, before anything is compiled)."""
+    if validation is None:
+        return None
+    if not isinstance(validation, Holdout):
+        raise ValueError(f"validation must be a tuning.Holdout or None, got {type(validation).__name__}")
+
+    def pick(field, default):
+        value = getattr(validation, field)
+        return default if value is None else value
+
+    try:
+        return prepare(vehicle, bridge, controller, speeds=pick("speeds", speeds), run=run, objective=objective,
+                       gains=gains, optimizer=optimizer, scenarios=pick("scenarios", scenarios),
+                       tracks=pick("tracks", tracks), constraints=constraints, seeds=pick("seeds", seeds))
+    except ValueError as exc:
+        raise ValueError(f"validation: {exc}") from None
 
 
 def _history(prep: Prepared, outs) -> dict:
@@ -418,6 +416,8 @@ def concrete(controller):
     """``controller`` with 0-d arrays as Python floats and others as numpy arrays (a clean, printable result)."""
     def conv(x):
         a = np.asarray(x)
+        if a.ndim == 0 and np.issubdtype(a.dtype, np.integer):
+            return a  # a noise seed keeps its integer type
         return float(a) if a.ndim == 0 else a
     leaves, treedef = jax.tree_util.tree_flatten(controller)
     return jax.tree_util.tree_unflatten(treedef, [conv(x) for x in leaves])

@@ -15,7 +15,15 @@ or key is refused with the list of accepted ones.  SI units, except ``speed_kmh`
     kp = 11989.0                      # gains; smc: alpha, k, phi, boundary; skyhook: c_sky
     ki = 42264.0
     kd = 20765.0
-    force_limit = 1000.0              # the actuator: force_limit [N], tau [s], period [s]
+    force_limit = 1000.0              # the actuator: force_limit [N], tau [s], period [s], order (1 | 2),
+    rate_limit = 2e5                  #   rate_limit [N/s], stroke_limit [m] (a bump stop; passive too),
+    stroke_limit = 0.03               #   bump_stiffness [N/m], bump_damping [N·s/m]
+
+    [sensors]                         # optional: what the controller measures (absent: the exact kinematics)
+    sample_rate = 1000.0              # [Hz]; anti_alias_hz, anti_alias_order, integrator_hz, delay, seed
+    [sensors.accelerometer]           # [m/s²]: noise_density [m/s²/√Hz], bias, quantum (defaults: vbi_jax.Sensors)
+    noise_density = 9.8e-4
+    [sensors.deflection]              # [m]: noise_density [m/√Hz], bias, quantum
 
     [run]
     speed_kmh = 300.0                 # or speed [m/s]
@@ -50,15 +58,18 @@ VEHICLE_MODELS = {
     "moving_force": ("loads", "offsets"),
 }
 BRIDGE_KEYS = ("L", "E", "I", "mu", "c", "zeta")
+ACTUATOR_KEYS = ("force_limit", "tau", "period", "order", "rate_limit")
+BUMP_KEYS = {"stroke_limit": "clearance", "bump_stiffness": "stiffness", "bump_damping": "damping"}
 CONTROLLER_KEYS = {
-    "passive": (),
-    "pid": ("kp", "ki", "kd", "force_limit", "tau", "period"),
-    "smc": ("alpha", "k", "phi", "boundary", "force_limit", "tau", "period"),
-    "skyhook": ("c_sky", "force_limit", "tau", "period"),
+    "passive": tuple(BUMP_KEYS),
+    "pid": ("kp", "ki", "kd") + ACTUATOR_KEYS + tuple(BUMP_KEYS),
+    "smc": ("alpha", "k", "phi", "boundary") + ACTUATOR_KEYS + tuple(BUMP_KEYS),
+    "skyhook": ("c_sky",) + ACTUATOR_KEYS + tuple(BUMP_KEYS),
 }
+SENSOR_KEYS = ("sample_rate", "anti_alias_hz", "anti_alias_order", "integrator_hz", "delay", "seed")
+CHANNEL_KEYS = ("noise_density", "bias", "quantum")
 RUN_KEYS = ("speed_kmh", "speed", "dt", "duration", "n_modes", "approach", "window", "track", "seed")
-ACTUATOR_KEYS = ("force_limit", "tau", "period")
-SECTIONS = ("vehicle", "bridge", "controller", "run")
+SECTIONS = ("vehicle", "bridge", "controller", "sensors", "run")
 
 
 class Scenario(NamedTuple):
@@ -140,7 +151,31 @@ def _bridge(table: dict) -> tuple[params.Bridge, str]:
     return params.Bridge(**{k: _scalar("[bridge]", k, v) for k, v in table.items()}), "custom"
 
 
-def _controller(table: dict):
+def _sensors(table: dict) -> vj.Sensors:
+    """The ``[sensors]`` table: the defaults of :class:`vbi_jax.Sensors` with its keys changed."""
+    _unknown("[sensors]", table, SENSOR_KEYS + vj.sensors.CHANNELS)
+    values = {}
+    for key, value in table.items():
+        if key in vj.sensors.CHANNELS:
+            if not isinstance(value, dict):
+                raise ValueError(f"[sensors.{key}] must be a table of {', '.join(CHANNEL_KEYS)}, got {value!r}")
+            _unknown(f"[sensors.{key}]", value, CHANNEL_KEYS)
+            base = getattr(vj.Sensors(), key)
+            values[key] = vj.Channel(**{**{f: getattr(base, f) for f in CHANNEL_KEYS},
+                                        **{f: _scalar(f"[sensors.{key}]", f, v) for f, v in value.items()}})
+        elif key in ("anti_alias_order", "delay", "seed"):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"[sensors].{key} must be an integer, got {value!r}")
+            values[key] = value
+        else:
+            values[key] = _scalar("[sensors]", key, value)
+    try:
+        return vj.Sensors(**values)
+    except ValueError as exc:
+        raise ValueError(str(exc).replace("Sensors.", "[sensors].")) from None
+
+
+def _controller(table: dict, sensors=None):
     kind = table.get("type", "passive")
     if not isinstance(kind, str) or kind not in CONTROLLER_KEYS:
         raise ValueError(f"[controller].type must be one of {', '.join(CONTROLLER_KEYS)}, got {kind!r}")
@@ -152,19 +187,28 @@ def _controller(table: dict):
                 raise ValueError(f"[controller].boundary must be a string (sign, sat, tanh), got {v!r}")
         elif k in ("kp", "ki", "kd", "k", "c_sky"):
             _number("[controller]", k, v)  # one gain, or one per actuator
+        elif k == "order":
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ValueError(f"[controller].order must be 1 or 2 (the actuator lag's order), got {v!r}")
         else:
             values[k] = _scalar("[controller]", k, v)
+    bump = {BUMP_KEYS[k]: values.pop(k) for k in tuple(BUMP_KEYS) if k in values}
+    if bump and "clearance" not in bump:
+        raise ValueError("[controller]: bump_stiffness and bump_damping need stroke_limit [m] (the bump stop's clearance)")
+    stop = vj.BumpStop(**bump) if bump else None
     if kind == "passive":
-        return ctl.Passive(), kind
-    actuator = vj.Actuator(**{k: values.pop(k) for k in ACTUATOR_KEYS if k in values})
+        if sensors is not None:
+            raise ValueError("[sensors] needs an active controller ([controller].type = pid, smc or skyhook)")
+        return ctl.Passive(vj.Actuator(bump_stop=stop)), kind
+    actuator = vj.Actuator(**{k: values.pop(k) for k in ACTUATOR_KEYS if k in values}, bump_stop=stop)
     if kind == "pid":
         gains = dict(zip(("kp", "ki", "kd"), ctl.PAPER_PID_GAINS))
         gains.update(values)
-        return ctl.PID(**gains, actuator=actuator), kind
+        return ctl.PID(**gains, actuator=actuator, sensors=sensors), kind
     if kind == "smc":
-        return ctl.paper_smc(**values, actuator=actuator), kind
+        return ctl.paper_smc(**values, actuator=actuator, sensors=sensors), kind
     values.setdefault("c_sky", ctl.PAPER_PID_GAINS[2])
-    return ctl.Skyhook(**values, actuator=actuator), kind
+    return ctl.Skyhook(**values, actuator=actuator, sensors=sensors), kind
 
 
 def _run(table: dict) -> tuple[float, vj.Run, str, int]:
@@ -207,12 +251,19 @@ def from_dict(data: dict, where: str = "scenario", base: str | os.PathLike | Non
             raise ValueError(f"{where}: [{name}] must be a table, got {data[name]!r}")
     vehicle, vname = _vehicle(data.get("vehicle", {"preset": "paper_bogie"}))
     bridge, bname = _bridge(data.get("bridge", {"preset": "biggs" if vname == "biggs" else "paper"}))
-    controller, cname = _controller(data.get("controller", {}))
+    sensors = _sensors(data["sensors"]) if "sensors" in data else None
+    controller, cname = _controller(data.get("controller", {}), sensors)
     speed, run, spec, seed = _run(data.get("run", {}))
+    if sensors is not None:
+        try:
+            sensors.check_rate(run.dt)
+        except ValueError as exc:
+            raise ValueError(str(exc).replace("Sensors.", "[sensors].")) from None
     if spec.startswith("csv:") and base is not None and not os.path.isabs(spec[4:]):
         spec = "csv:" + str(Path(base) / spec[4:])
     track = track_from_spec(spec, seed, name="[run].track")
-    names = {"vehicle": vname, "bridge": bname, "controller": cname, "track": spec}
+    names = {"vehicle": vname, "bridge": bname, "controller": cname, "sensors": "ideal" if sensors is None else "measured",
+             "track": spec}
     return Scenario(vehicle, bridge, controller, speed, run, track, names)
 
 

@@ -14,10 +14,13 @@ from .car import Car
 from .train import Train, force_train, train
 from .bridge import (CriticalSpeeds, ModalProperties, ModeShapes, critical_speeds, deflection, modal_properties,
                      mode_shapes, natural_frequencies)
-# What is commanded: controllers and the actuator behind them
-from .actuator import Actuator
+# What is commanded: controllers, the actuator behind them and the sensors before them (the LQR/LQG
+# designs, which need python-control, are in vbi_jax.lqg)
+from .actuator import Actuator, BumpStop
 from .controllers import PID, SMC, ControlContext, Passive, Skyhook, switching
+from .observer import ObserverFeedback
 from .coupled import Kinematics
+from .sensors import Channel, Measurement, Sensors, noise_seeds
 # How a crossing runs: the options, the plan, the one time loop and its reducers
 from .plan import Run, crossing_window, default_duration, plan, window_interval
 from .rollout import Crossing, Executor, rollout
@@ -44,7 +47,8 @@ __all__ = [
     "natural_frequencies", "critical_speeds", "CriticalSpeeds", "mode_shapes", "ModeShapes", "modal_properties",
     "ModalProperties", "deflection",
     # what is commanded
-    "Actuator", "Passive", "PID", "SMC", "Skyhook", "ControlContext", "Kinematics", "switching",
+    "Actuator", "BumpStop", "Sensors", "Channel", "Measurement", "noise_seeds", "Passive", "PID", "SMC",
+    "Skyhook", "ObserverFeedback", "ControlContext", "Kinematics", "switching",
     # how a crossing runs
     "Run", "plan", "Crossing", "Executor", "rollout", "History", "Both", "Metrics", "METRICS",
     "default_duration", "crossing_window", "window_interval",

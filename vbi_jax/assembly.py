@@ -200,23 +200,28 @@ def rigid_track_frequencies(asm: Assembly) -> np.ndarray:
 def _rigid_track_matrices(vehicle):
     asm = vehicle.assemble(statics=False)
     K, C = stiffness_matrices(asm)
-    return asm.mass, K, C, input_blocks(asm)
+    A = asm.actuator_map()
+    return asm.mass, K, C, input_blocks(asm), jnp.einsum("vir,vis->vrs", A, A)
 
 
 def rigid_track_matrices(vehicle):
-    """``(M (V, nb), K, C (V, nb, nb), B (V, nu, nu))`` of a concrete vehicle as numpy arrays: its
-    masses, stiffness and damping on rigid track and its actuators' input matrix (:func:`input_blocks`).
-    Compiled once per vehicle structure: validation calls it on every run, so it must cost microseconds."""
+    """``(M (V, nb), K, C (V, nb, nb), B (V, nu, nu), L (V, nb, nb))`` of a concrete vehicle as numpy
+    arrays: its masses, stiffness and damping on rigid track, its actuators' input matrix
+    (:func:`input_blocks`) and ``L = Σ_j a_j a_jᵀ`` over the actuators' lines (a unit spring along every
+    actuator adds ``L`` to the stiffness).  Compiled once per vehicle structure: validation calls it on
+    every run, so it must cost microseconds."""
     with jax.ensure_compile_time_eval():
         return tuple(np.asarray(a, dtype=float) for a in _rigid_track_matrices(vehicle))
 
 
-def fastest_rate(vehicle) -> float:
+def fastest_rate(vehicle, line_stiffness: float = 0.0, line_damping: float = 0.0) -> float:
     """An upper estimate of a concrete vehicle's fastest rate [rad/s]: the largest ``√eig(M⁻½KM⁻½)``
-    and ``eig(M⁻½CM⁻½)`` over the blocks."""
-    m, K, C, _ = rigid_track_matrices(vehicle)
+    and ``eig(M⁻½CM⁻½)`` over the blocks, with a spring ``line_stiffness`` [N/m] and a damper
+    ``line_damping`` [N·s/m] added along every actuator (a bump stop in contact)."""
+    m, K, C, _, L = rigid_track_matrices(vehicle)
     if m.shape[1] == 0:
         return 0.0
+    K, C = K + line_stiffness * L, C + line_damping * L
     stiff, damped = (float(np.max(np.linalg.eigvalsh(_mass_normalised(M, m)))) for M in (K, C))
     return max(float(np.sqrt(max(stiff, 0.0))), damped)
 

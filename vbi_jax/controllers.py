@@ -28,6 +28,7 @@ from .car import Car
 from .coupled import Kinematics
 from .params import Vehicle
 from .pytree import pytree_dataclass, static_field
+from .sensors import Measurement, Sensors, check_sensors
 from .train import Train
 from .validate import check_choice, check_nonnegative, check_positive, is_concrete
 
@@ -61,7 +62,15 @@ def _per_actuator(name: str, value) -> None:
 
 @pytree_dataclass
 class Passive:
-    """No actuator force: the paper's passive suspension system (PSS)."""
+    """No actuator force: the paper's passive suspension system (PSS).
+
+    ``actuator``: an unpowered :class:`~vbi_jax.Actuator`, there only for its bump stop (the plant's
+    stroke limit, so that a passive vehicle meets the same rattle space as an active one)."""
+
+    actuator: Actuator = Actuator()
+
+    def __post_init__(self) -> None:
+        check_actuator("Passive", self.actuator)
 
     def init(self, ctx: ControlContext):
         return ()
@@ -82,18 +91,21 @@ class PID:
     in the direction the error pushes (conditional-integration anti-windup).
 
     Gains [N/m, N/(m·s), N·s/m] are scalars (all actuators) or (n_actuators,).
-    Paper: ``kp = 11989, ki = 42264, kd = 20765``.  ``actuator``: the :class:`~vbi_jax.Actuator`.
+    Paper: ``kp = 11989, ki = 42264, kd = 20765``.  ``actuator``: the :class:`~vbi_jax.Actuator`;
+    ``sensors``: ``None`` (exact ``b_j``, ``ḃ_j``) or a :class:`~vbi_jax.Sensors` set (their estimates).
     """
 
     kp: Any
     ki: Any
     kd: Any
     actuator: Actuator = Actuator()
+    sensors: Sensors | None = None
 
     def __post_init__(self) -> None:
         for name in ("kp", "ki", "kd"):
             _per_actuator(f"PID.{name}", getattr(self, name))
         check_actuator("PID", self.actuator)
+        check_sensors("PID", self.sensors)
 
     def init(self, ctx: ControlContext):
         return jnp.zeros((ctx.n_actuators,), jnp.result_type(ctx.dt, float))
@@ -113,14 +125,17 @@ class PID:
 @pytree_dataclass
 class Skyhook:
     """Skyhook damping: ``U_j = −c_sky·ḃ_j`` [c_sky in N·s/m, scalar or (n_actuators,)], behind
-    ``actuator`` (:class:`~vbi_jax.Actuator`)."""
+    ``actuator`` (:class:`~vbi_jax.Actuator`); ``sensors``: ``None`` (the exact absolute velocity) or a
+    :class:`~vbi_jax.Sensors` set (its leaky-integrator estimate)."""
 
     c_sky: Any
     actuator: Actuator = Actuator()
+    sensors: Sensors | None = None
 
     def __post_init__(self) -> None:
         _per_actuator("Skyhook.c_sky", self.c_sky)
         check_actuator("Skyhook", self.actuator)
+        check_sensors("Skyhook", self.sensors)
 
     def init(self, ctx: ControlContext):
         return ()
@@ -174,6 +189,11 @@ class SMC:
     controller's own vehicle model; the total demand is
     ``U = u_eq + k·switch(s)``.
 
+    With ``sensors`` the full state behind ``f_y`` is not measured; ``f_y`` is then the time-delay
+    estimate ``f̂_y = ÿ_meas − B U_meas`` from the measured acceleration and the load cells (both
+    through the same filters, so the estimate is consistent), and ``y``, ``ẏ`` the leaky-integrator
+    estimates.
+
     Attributes:
       alpha: sliding-surface slope α [1/s], > 0.
       k: switching gain [N], ≥ 0; scalar or (n_actuators,).
@@ -181,6 +201,7 @@ class SMC:
       model: the controller's vehicle model (``None``: the plant's own);
         a different one studies robustness to model error.
       actuator: the :class:`~vbi_jax.Actuator`.
+      sensors: ``None`` (the exact state) or a :class:`~vbi_jax.Sensors` set.
       boundary: static; ``"sign"`` (the paper), ``"sat"`` or ``"tanh"``.
     """
 
@@ -189,6 +210,7 @@ class SMC:
     phi: Any = 1e-3
     model: Vehicle | None = None
     actuator: Actuator = Actuator()
+    sensors: Sensors | None = None
     boundary: str = static_field(default="sign")
 
     def __post_init__(self) -> None:
@@ -197,6 +219,7 @@ class SMC:
         _per_actuator("SMC.k", self.k)
         check_positive("SMC.phi", self.phi)
         check_actuator("SMC", self.actuator)
+        check_sensors("SMC", self.sensors)
         if self.model is not None and not isinstance(self.model, (Vehicle, Car, Train)):
             raise ValueError(f"SMC.model must be a Vehicle, Car, Train or None, got {type(self.model).__name__}")
 
@@ -210,8 +233,12 @@ class SMC:
 
     def command(self, state, kin: Kinematics, ctx: ControlContext):
         plant = ctx.assembly() if self.model is None else self.model.assemble(statics=False)
-        f_y = passive_point_acceleration(plant, kin)
         V, nu = plant.n_vehicles, plant.actuators_per_block
+        if isinstance(kin, Measurement):  # time-delay estimate from the measured acceleration and force
+            applied = jnp.reshape(kin.force, (V, nu, 1))
+            f_y = kin.point_acc - jnp.ravel(jnp.matmul(asm_ops.input_blocks(plant), applied))
+        else:
+            f_y = passive_point_acceleration(plant, kin)
         rhs = jnp.reshape(-self.alpha * kin.point_vel - f_y, (V, nu, 1))
         u_eq = jnp.ravel(jnp.linalg.solve(asm_ops.input_blocks(plant), rhs))
         s = self.sliding_variable(kin)

@@ -42,6 +42,7 @@ class CoupledSystem:
     lead: jnp.ndarray           # (m,) [m]: axle j is at ξ_j = v t + lead_j (its place in the train − approach)
     track: Any = None           # an irregularity.Profile / TabulatedProfile r(x) [m] the wheels follow, or None
     fade: Any = None            # (start, length) [m]: the profile fades in from start over length, or None
+    bump_stop: Any = None       # an actuator.BumpStop on every actuator's stroke, or None
     n_modes: int = static_field(default=4)
 
     @property
@@ -72,10 +73,12 @@ def fade_for(approach):
     return (-approach, 0.5 * approach)
 
 
-def build_system(vehicle, bridge: Bridge, speed, n_modes: int, track=None, approach=0.0) -> CoupledSystem:
+def build_system(vehicle, bridge: Bridge, speed, n_modes: int, track=None, approach=0.0,
+                 bump_stop=None) -> CoupledSystem:
     """Precompute the constant parts of the right-hand side for ``vehicle`` (a Vehicle, Car or Train)
     (``track``: the rail's profile, or None; ``approach`` [m]: how far before the left support the
-    front axle starts; on it the profile fades in, :func:`fade_for`)."""
+    front axle starts; on it the profile fades in, :func:`fade_for`; ``bump_stop``: the actuators'
+    :class:`~vbi_jax.actuator.BumpStop`, or None)."""
     plant = vehicle.assemble()
     return CoupledSystem(
         plant=plant,
@@ -85,6 +88,7 @@ def build_system(vehicle, bridge: Bridge, speed, n_modes: int, track=None, appro
         lead=jnp.ravel(plant.lead) - approach,
         track=track,
         fade=None if track is None else fade_for(approach),
+        bump_stop=bump_stop,
         n_modes=n_modes,
     )
 
@@ -299,6 +303,8 @@ class Dynamics(NamedTuple):
     primary_deflection: Any = None    # b_j − z_j (m,) [m]
     secondary_deflection: Any = None  # S r (V·ns,) [m]
     actuator_rate: Any = None         # each actuator's extension rate (n_u,) [m/s]: ḃ_j − ż_j or S ṙ
+    actuator_stroke: Any = None       # each actuator's extension from equilibrium (n_u,) [m]: b_j − z_j or S r
+    bump_force: Any = None            # the bump stop's force along each actuator's line (n_u,) [N]
 
 
 def _observe(system: CoupledSystem, x, geom: Geometry):
@@ -327,15 +333,36 @@ def observe(system: CoupledSystem, x, geom: Geometry) -> Kinematics:
     return _observe(system, x, geom)[0]
 
 
+def actuator_extension(system: CoupledSystem, kin: Kinematics):
+    """Each actuator's stroke from equilibrium [m] and extension rate [m/s] (n_u,), between the two bodies
+    it pushes apart: the body point minus its wheel for primary actuators, the secondary suspension's
+    deflection for secondary ones."""
+    plant = system.plant
+    if plant.actuation == "primary":
+        return kin.point_disp - kin.wheel_disp, kin.point_vel - kin.wheel_vel
+    shape = (plant.n_vehicles, plant.n_body)
+    return (jnp.ravel(bmatvec(plant.sec_map, jnp.reshape(kin.body_disp, shape))),
+            jnp.ravel(bmatvec(plant.sec_map, jnp.reshape(kin.body_vel, shape))))
+
+
+def point_acceleration(system: CoupledSystem, body_acc):
+    """The acceleration (n_u,) [m/s²] of the points the actuators measure, from every body DOF's (n_b,)."""
+    plant = system.plant
+    return jnp.ravel(bmatvec(plant.sensor_map(), jnp.reshape(body_acc, (plant.n_vehicles, plant.n_body))))
+
+
 def dynamics(system: CoupledSystem, x, geom: Geometry, force) -> Dynamics:
     """The coupled equations of motion at the instant of ``geom`` with actuator forces ``force`` (n_u,) [N].
 
     A primary actuator pushes the body point up and its wheel (into the beam) down; a secondary one
-    the car body up and its bogie down.
+    the car body up and its bogie down.  A bump stop (``system.bump_stop``) acts along the same line.
     """
     r, rd, q, qd = split_state(system, x)
     kin, R, Rd, b, bd = _observe(system, x, geom)
     plant = system.plant
+    stroke, rate = actuator_extension(system, kin)
+    bump = None if system.bump_stop is None else system.bump_stop.force(stroke, rate)
+    line = force if bump is None else force + bump
     V = plant.n_vehicles
     phi, on = geom.phi, geom.on_span
     v = system.speed
@@ -346,7 +373,7 @@ def dynamics(system: CoupledSystem, x, geom: Geometry, force) -> Dynamics:
         convective = convective + v * v * geom.rail[:, 2]
     z = jnp.reshape(kin.wheel_disp, b.shape)
     zd = jnp.reshape(kin.wheel_vel, b.shape)
-    F, susp, wheel_u = forces(plant, R, Rd, b, bd, z, zd, jnp.reshape(force, (V, plant.actuators_per_block)))
+    F, susp, wheel_u = forces(plant, R, Rd, b, bd, z, zd, jnp.reshape(line, (V, plant.actuators_per_block)))
     body_acc = jnp.ravel(F / plant.mass)
     susp, wheel_u = jnp.ravel(susp), jnp.ravel(wheel_u)
     modal = system.modal
@@ -364,11 +391,10 @@ def dynamics(system: CoupledSystem, x, geom: Geometry, force) -> Dynamics:
     contact = static_loads + wheel_mass * wheel_acc - susp + wheel_u
     xdot = jnp.concatenate([rd, body_acc, qd, qdd])
     secondary = jnp.ravel(bmatvec(plant.sec_map, R)) if plant.n_secondary else jnp.zeros((0,), x.dtype)
-    # the rate at which each actuator extends, between the two bodies it pushes apart (see above)
-    rate = kin.point_vel - kin.wheel_vel if plant.actuation == "primary" else jnp.ravel(bmatvec(plant.sec_map, Rd))
     return Dynamics(xdot=xdot, kin=kin, body_acc=body_acc, wheel_acc=wheel_acc, contact_force=contact,
-                      on_span=on, primary_deflection=jnp.ravel(b) - kin.wheel_disp, secondary_deflection=secondary,
-                      actuator_rate=rate)
+                    on_span=on, primary_deflection=jnp.ravel(b) - kin.wheel_disp, secondary_deflection=secondary,
+                    actuator_rate=rate, actuator_stroke=stroke,
+                    bump_force=jnp.zeros_like(rate) if bump is None else bump)
 
 
 def vector_field(system: CoupledSystem):

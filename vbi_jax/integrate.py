@@ -13,8 +13,9 @@ from __future__ import annotations
 from typing import Callable
 
 
-def rk4(f: Callable) -> Callable:
-    """Return the classical RK4 step for ``f(x, u) -> ẋ``."""
+def rk4(f: Callable, with_slope: bool = False) -> Callable:
+    """Return the classical RK4 step for ``f(x, u) -> ẋ``; ``with_slope``: the step returns
+    ``(x_next, ẋ at the start)`` (the first stage, already evaluated)."""
 
     def step(x, dt, inputs):
         """One step from ``x``."""
@@ -24,6 +25,7 @@ def rk4(f: Callable) -> Callable:
         k2 = f(x + half * k1, u_mid)
         k3 = f(x + half * k2, u_mid)
         k4 = f(x + dt * k3, u_end)
-        return x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+        x_next = x + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+        return (x_next, k1) if with_slope else x_next
 
     return step

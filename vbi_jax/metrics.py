@@ -11,7 +11,8 @@ unloading, the actuators' power, the force limit's excess).  A *metric*
   filter runs from the record's start, then the window is applied), optionally scaled (Sperling's
   index, EN 12299's ``6 ×``);
 * ``mean`` — the mean of ``x`` (the power an actuator draws);
-* ``mean_square`` — the mean of ``x²`` (the force-excess penalty).
+* ``mean_square`` — the mean of ``x²`` (the force-excess penalty);
+* ``integral`` — ``Σ x·dt`` over the window (the time spent on a bump stop).
 
 :class:`Metrics` is the reducer (:mod:`vbi_jax.reduce`) that computes any set of them inside the time
 loop, chunk by chunk, so memory does not grow with the number of steps.  Everything else is a view of
@@ -62,6 +63,13 @@ def _stroke(b: Trajectory, ctx: Context):
     return jnp.concatenate([b.primary_deflection, b.secondary_deflection], axis=1)
 
 
+def _bump_contact(b: Trajectory, ctx: Context):
+    stop = ctx.actuator.bump_stop
+    if stop is None:
+        return jnp.zeros_like(b.actuator_stroke)
+    return stop.in_contact(b.actuator_stroke)
+
+
 def _force_excess(b: Trajectory, ctx: Context):
     limit = ctx.actuator.force_limit
     if limit is None:
@@ -84,11 +92,13 @@ SIGNALS = {
     "power": Signal("W", lambda b, ctx: b.actuator_power, "power U_j·v_j each actuator delivers (< 0: absorbs)"),
     "power_drawn": Signal("W", lambda b, ctx: jnp.maximum(b.actuator_power, 0.0),
                           "(U_j·v_j)₊: the power an actuator that recovers none draws"),
+    "bump_force": Signal("N", lambda b, ctx: b.bump_force, "the bump stop's force along each actuator's line"),
+    "bump_contact": Signal("s/s", _bump_contact, "1 while an actuator's stroke is beyond its bump stop's clearance"),
     "force_excess": Signal("-", _force_excess, "(|D_j| − U_max)₊ / U_max of each actuator's raw demand D_j"),
 }
 """The signals metrics are made of, by name."""
 
-KINDS = ("peak", "rms", "mean", "mean_square")
+KINDS = ("peak", "rms", "mean", "mean_square", "integral")
 """How a metric reduces its signal over the window."""
 
 
@@ -130,6 +140,9 @@ METRICS = {
     "rms_force": Metric("force", "rms", doc="RMS force per actuator"),
     "rms_stroke": Metric("stroke", "rms", doc="RMS suspension stroke per suspension element"),
     "mean_power": Metric("power_drawn", "mean", doc="mean power drawn (U_j·v_j)₊ per actuator (no recovery)"),
+    "max_bump_force": Metric("bump_force", "peak", doc="peak bump-stop force per actuator"),
+    "bump_contact_time": Metric("bump_contact", "integral", unit="s",
+                                doc="time each actuator's stroke spends beyond its bump stop's clearance"),
     "rms_car_acc": Metric("car_acc", "rms", doc="RMS car-body acceleration per vehicle"),
     "rms_car_acc_wk": Metric("car_acc", "rms", "Wk", doc="RMS Wk-weighted car-body acceleration per vehicle"),
     "force_excess": Metric("force_excess", "mean_square",
@@ -144,7 +157,8 @@ SUMMARY = tuple(name for name in METRICS if name != "force_excess")
 
 def pooled(name: str, value):
     """Metric ``name``'s value as one number over its columns (actuators, cars, suspension elements):
-    the largest peak, the RMS over every column together, the mean of means and of mean squares."""
+    the largest peak and integral, the RMS over every column together, the mean of means and of mean
+    squares."""
     m = METRICS[name]
     value = jnp.asarray(value)
     if value.ndim == 0:
@@ -153,6 +167,8 @@ def pooled(name: str, value):
         return jnp.max(value)
     if m.kind in ("mean", "mean_square"):
         return jnp.mean(value)
+    if m.kind == "integral":
+        return jnp.max(value)
     if m.scale is not None:
         raise ValueError(f"metric {name!r} is scaled per column and has no pooled value")
     return jnp.sqrt(jnp.mean(value**2))
@@ -198,7 +214,8 @@ def rms(values, t, window=None):
 
 class State(NamedTuple):
     """:class:`Metrics`' running values: per signal ``peaks`` (value, time); per ``signal/weighting``
-    ``sums`` of squares and comfort ``filters``; per signal ``means``' sums; ``count`` of samples in the window."""
+    ``sums`` of squares and comfort ``filters``; per signal ``means``' sums (means and integrals);
+    ``count`` of samples in the window."""
 
     peaks: dict
     sums: dict
@@ -243,7 +260,8 @@ class Metrics:
                  for m in self._metrics() if m.kind == "peak"}
         sums = {_key(m): jnp.zeros(shape[m.signal], ctx.dtype) for m in self._metrics()
                 if m.kind in ("rms", "mean_square")}
-        means = {m.signal: jnp.zeros(shape[m.signal], ctx.dtype) for m in self._metrics() if m.kind == "mean"}
+        means = {m.signal: jnp.zeros(shape[m.signal], ctx.dtype) for m in self._metrics()
+                 if m.kind in ("mean", "integral")}
         filters = {_key(m): jnp.zeros((len(comfort.analog_sections(m.weighting)), 2) + shape[m.signal], ctx.dtype)
                    for m in self._metrics() if m.weighting}
         return State(peaks, sums, filters, means, jnp.zeros((), ctx.dtype))
@@ -274,6 +292,9 @@ class Metrics:
                 continue
             if m.kind == "mean":
                 out[name] = state.means[m.signal] / state.count
+                continue
+            if m.kind == "integral":
+                out[name] = state.means[m.signal] * ctx.dt
                 continue
             mean_square = state.sums[_key(m)] / state.count
             value = jnp.sqrt(mean_square) if m.kind == "rms" else mean_square

@@ -20,6 +20,7 @@ import numpy as np
 from . import assembly
 from . import controllers as ctl
 from .actuator import actuator_of
+from .sensors import sensors_of
 from .car import Car
 from .irregularity import TABULATE_ABOVE, Profile, TabulatedProfile, table_spacing, tabulate
 from .params import Bridge, Vehicle
@@ -148,13 +149,15 @@ def travelled_range(vehicle, speed, n_steps: int, dt, approach: float = 0.0) -> 
     return lo, -float(approach) + float(speed) * (n_steps + 1) * float(dt)
 
 
-def stability_frequency(vehicle, bridge: Bridge, n_modes: int) -> float:
+def stability_frequency(vehicle, bridge: Bridge, n_modes: int, bump_stop=None) -> float:
     """An upper estimate of the fastest rate in the model [rad/s]: highest mode, the vehicle's stiffest
-    and most damped motions on rigid track (:func:`vbi_jax.assembly.fastest_rate`), beam damping
-    (concrete parameters; it runs before, and outside, any trace)."""
+    and most damped motions on rigid track (:func:`vbi_jax.assembly.fastest_rate`, with ``bump_stop``
+    in contact on every actuator), beam damping (concrete parameters; it runs before, and outside, any
+    trace)."""
     L, EI, mu = float(bridge.L), float(bridge.E) * float(bridge.I), float(bridge.mu)
     omega_n = (n_modes * np.pi / L) ** 2 * np.sqrt(EI / mu)
-    rates = [omega_n, float(bridge.c) / mu + 2 * float(bridge.zeta) * omega_n, assembly.fastest_rate(vehicle)]
+    line = (0.0, 0.0) if bump_stop is None else (float(bump_stop.stiffness), float(bump_stop.damping))
+    rates = [omega_n, float(bridge.c) / mu + 2 * float(bridge.zeta) * omega_n, assembly.fastest_rate(vehicle, *line)]
     return max(rates)
 
 
@@ -216,14 +219,18 @@ def check_model(vehicle, bridge: Bridge, controller, dt, n_modes: int) -> int:
     if not isinstance(bridge, Bridge):
         raise ValueError(f"bridge must be a vbi_jax.Bridge, got {type(bridge).__name__}")
     check_controller(controller, vehicle)
-    if is_concrete((vehicle, bridge, dt)):
+    stop = actuator_of(controller).bump_stop
+    if is_concrete((vehicle, bridge, dt, stop)):
         # Under an outer jax.jit the parameters are tracers and this check is skipped; it ran (or runs)
         # on the concrete values wherever simulate is called outside a transformation.
-        w_max = stability_frequency(vehicle, bridge, n_modes)
+        w_max = stability_frequency(vehicle, bridge, n_modes, stop)
         if w_max * float(dt) > RK4_STABILITY_LIMIT:
             raise ValueError(f"dt = {float(dt):g} s is above the RK4 stability limit {RK4_STABILITY_LIMIT}/ω_max = "
                              f"{RK4_STABILITY_LIMIT / w_max:.3g} s for this model (ω_max = {w_max:.4g} rad/s, "
                              f"n_modes = {n_modes}); use dt in (0, {RK4_STABILITY_LIMIT / w_max:.3g}]")
+    sensors = sensors_of(controller)
+    if sensors is not None and is_concrete(dt):
+        sensors.check_rate(dt)
     return control_every(actuator_of(controller).period, dt)
 
 

@@ -29,10 +29,13 @@ import jax.numpy as jnp
 
 from . import controllers as ctl
 from .actuator import actuator_of
-from .coupled import build_system, geometry_fast, observe, pack_geometry, unpack_geometry, vector_field
+from .coupled import (actuator_extension, build_system, geometry_fast, observe, pack_geometry, point_acceleration,
+                      unpack_geometry, vector_field)
 from .integrate import rk4
 from .pytree import pytree_dataclass, static_field
 from .reduce import Context
+from .sensors import chain as sensor_chain
+from .sensors import sensors_of
 from .trajectory import Status, first_failure, from_records
 from .validate import check_int
 
@@ -126,10 +129,11 @@ def stage_size(n_axles: int, n_modes: int, rail: bool) -> int:
 
 
 def cast_floats(tree, dtype):
-    """Every floating or integer leaf of ``tree`` as ``dtype`` (integer gains such as ``kp=1`` become floats)."""
+    """Every floating or signed-integer leaf of ``tree`` as ``dtype`` (integer gains such as ``kp=1`` become
+    floats; unsigned integers, the sensors' noise seeds, stay)."""
     def cast(leaf):
         arr = jnp.asarray(leaf)
-        floating = jnp.issubdtype(arr.dtype, jnp.floating) or jnp.issubdtype(arr.dtype, jnp.integer)
+        floating = jnp.issubdtype(arr.dtype, jnp.floating) or jnp.issubdtype(arr.dtype, jnp.signedinteger)
         return arr.astype(dtype) if floating else arr
     return jax.tree_util.tree_map(cast, tree)
 
@@ -157,16 +161,25 @@ class Loop(NamedTuple):
     record_size: int
 
 
+def loop_layout(executor: Executor, n_steps: int, per_stage: int, record_size: int, itemsize: int):
+    """``(chunk, inner)``: steps per chunk (a whole number of blocks) and per block of the loop."""
+    chunk = executor.chunk if executor.chunk is not None else max(1, min(n_steps, CHUNK_ELEMENTS // (2 * per_stage)))
+    chunk = min(chunk, n_steps)
+    inner = block_size(record_size, per_stage, itemsize) if executor.block is None else executor.block
+    return -(-chunk // inner) * inner, inner  # whole blocks: the few steps past n_steps are computed and dropped
+
+
 def time_loop(c: Crossing, system, executor: Executor) -> Loop:
     """Lay out ``c``'s time loop (see the module docstring and :class:`Executor`)."""
     dt, dtype, n_modes, n_steps = c.dt, jnp.result_type(c.dt), c.n_modes, c.n_steps
     plant = system.plant
     actuator = actuator_of(c.controller)
     ctx = ctl.ControlContext(vehicle=c.vehicle, dt=dt * c.control_every, plant=plant)
-    step_rk4 = rk4(vector_field(system))
+    sensors = sensors_of(c.controller)
+    chain = None if sensors is None else sensor_chain(sensors, plant.n_actuators, dt)
+    step_rk4 = rk4(vector_field(system), with_slope=chain is not None)
     m, nu, rail = plant.n_axles, plant.n_actuators, c.track is not None
     stage_offsets = jnp.stack([jnp.zeros((), dtype), 0.5 * dt, dt])
-    decay = actuator.decay(stage_offsets)
 
     # Time-only data at the stage instants of every step, vectorised over a chunk of steps, one packed
     # array per step (chunks bound its memory).  A step's last stage (t + dt) is the next step's first,
@@ -175,55 +188,64 @@ def time_loop(c: Crossing, system, executor: Executor) -> Loop:
         rows = pack_geometry(jax.vmap(lambda tt: geometry_fast(system, tt))(t.reshape(-1)))
         return jax.tree_util.tree_map(lambda a: a.reshape(t.shape + a.shape[1:]), rows)
 
-    per_stage = stage_size(m, n_modes, rail)
-    chunk = executor.chunk if executor.chunk is not None else max(1, min(n_steps, CHUNK_ELEMENTS // (2 * per_stage)))
-    chunk = min(chunk, n_steps)
     record_size = system.n_state + 2 * nu
-    inner = block_size(record_size, per_stage, jnp.dtype(dtype).itemsize) if executor.block is None else executor.block
-    chunk = -(-chunk // inner) * inner  # whole blocks: the few steps past n_steps are computed and dropped
+    chunk, inner = loop_layout(executor, n_steps, stage_size(m, n_modes, rail), record_size, jnp.dtype(dtype).itemsize)
 
-    def body(carry, row):
-        x, force0, demand, cstate, start, k = carry
+    def body(carry, inputs):
+        row, noise = inputs
+        x, act, demand, cstate, sstate, start, k = carry
         t = k.astype(dtype) * dt
         stage = row.__getitem__ if isinstance(row, list) else (  # [mid, end], or the stages on the leading axis
             lambda i: jax.tree_util.tree_map(lambda a: a[i], row))
         g0 = unpack_geometry(start, t, n_modes, rail=rail)
         g_mid, g_end = (unpack_geometry(stage(i), t + stage_offsets[i + 1], n_modes, rail=rail) for i in range(2))
-        new_demand, new_cstate = c.controller.command(cstate, observe(system, x, g0), ctx)
+        kin = observe(system, x, g0)
+        # the exact kinematics, or what the sensors measured up to the previous step (sensors.py)
+        new_demand, new_cstate = c.controller.command(
+            cstate, kin if chain is None else chain.measurement(chain.unpack(sstate)), ctx)
         update = (k % c.control_every) == 0
         demand = jnp.where(update, jnp.asarray(new_demand, dtype), demand)  # held between updates, unsaturated
         cstate = jax.tree_util.tree_map(lambda new, old: jnp.where(update, new, old), new_cstate, cstate)
-        applied = actuator.saturate(demand)
-        f0, f_mid, f_end = (applied + (force0 - applied) * decay[i] for i in range(3))
-        x_next = step_rk4(x, dt, ((g0, f0), (g_mid, f_mid), (g_end, f_end)))
+        (f0, f_mid, f_end), act = actuator.respond(actuator.unpack(act), demand, stage_offsets, dt)
+        act = actuator.pack(act)
+        stages = ((g0, f0), (g_mid, f_mid), (g_end, f_end))
+        if chain is None:
+            x_next = step_rk4(x, dt, stages)
+        else:  # the sensors see this step's start: the body's acceleration is RK4's first stage
+            x_next, slope = step_rk4(x, dt, stages)
+            acc = point_acceleration(system, slope[system.n_body:2 * system.n_body])
+            sstate = chain.step(sstate, acc, actuator_extension(system, kin)[0], f0, noise)
         # Record only the state, the force and the raw demand (one small write per step); everything
         # derived from them is evaluated after the chunk, vectorised (trajectory.from_records).
-        return (x_next, f_end, demand, cstate, stage(1), k + 1), jnp.concatenate([x, f0, demand])
+        return (x_next, act, demand, cstate, sstate, stage(1), k + 1), jnp.concatenate([x, f0, demand])
 
     # Rematerialise each step in the backward pass: reverse mode then stores only the carry per step.
     step = jax.checkpoint(body, prevent_cse=False) if executor.remat else body
 
     def run_chunk(carry, index):
         ks = index * chunk + jnp.arange(chunk)
-        # The barrier keeps XLA from sinking the vectorised geometry back into the loop body.
-        rows = jax.lax.optimization_barrier(stage_rows(ks.astype(dtype)[:, None] * dt + stage_offsets[None, 1:]))
+        # The barrier keeps XLA from sinking the vectorised geometry (and noise) back into the loop body.
+        rows, noise = jax.lax.optimization_barrier((stage_rows(ks.astype(dtype)[:, None] * dt + stage_offsets[None, 1:]),
+                                                   None if chain is None else chain.inputs(index, chunk, dtype)))
         if inner == 1:
-            return jax.lax.scan(step, carry, rows, unroll=executor.unroll)
+            return jax.lax.scan(step, carry, (rows, noise), unroll=executor.unroll)
         # Blocks of ``inner`` steps, each an inner loop whose every buffer is at most 512 bytes: XLA's CPU
         # runtime then runs both loop bodies on its sequential executor (see block_size).
         stages = [jax.tree_util.tree_map(lambda a: a[:, i].reshape((chunk // inner, inner) + a.shape[2:]), rows)
                   for i in range(2)]
+        blocks = None if noise is None else noise.reshape((chunk // inner, inner) + noise.shape[1:])
 
         def run_block(carry, xs):
-            return jax.lax.scan(lambda cc, r: step(cc, list(r)), carry, tuple(xs))
+            stage_rows_, noise_ = xs
+            return jax.lax.scan(lambda cc, r: step(cc, (list(r[0]), r[1])), carry, (tuple(stage_rows_), noise_))
 
-        carry, records = jax.lax.scan(run_block, carry, stages)
+        carry, records = jax.lax.scan(run_block, carry, (stages, blocks))
         return carry, records.reshape((chunk,) + records.shape[2:])
 
     r0, rd0 = (jnp.asarray(a, dtype) for a in c.initial_body)
     zero_force = jnp.zeros((nu,), dtype)
-    carry0 = (jnp.concatenate([r0, rd0, jnp.zeros((2 * n_modes,), dtype)]), zero_force, zero_force,
-              c.controller.init(ctx), jax.tree_util.tree_map(lambda a: a[0], stage_rows(jnp.zeros((1,), dtype))),
+    carry0 = (jnp.concatenate([r0, rd0, jnp.zeros((2 * n_modes,), dtype)]), actuator.pack(actuator.init(nu, dtype)), zero_force,
+              c.controller.init(ctx), () if chain is None else chain.pack(chain.init(dtype)), jax.tree_util.tree_map(lambda a: a[0], stage_rows(jnp.zeros((1,), dtype))),
               jnp.zeros((), jnp.int32))
     return Loop(carry0, run_chunk, chunk, -(-n_steps // chunk), record_size)
 
@@ -243,9 +265,10 @@ def rollout(crossing: Crossing, reducer, executor: Executor = Executor()):
       numeric leaf of ``crossing`` (and the reducer's) except the step counts.
     """
     c = _one_dtype(crossing)
-    system = build_system(c.vehicle, c.bridge, c.speed, c.n_modes, track=c.track, approach=c.approach)
-    loop = time_loop(c, system, executor)
     actuator = actuator_of(c.controller)
+    system = build_system(c.vehicle, c.bridge, c.speed, c.n_modes, track=c.track, approach=c.approach,
+                          bump_stop=actuator.bump_stop)
+    loop = time_loop(c, system, executor)
     dtype = jnp.result_type(c.dt)
 
     def to_samples(records, ks):

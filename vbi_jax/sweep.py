@@ -77,8 +77,13 @@ def batch(items) -> Batch:
     structs = {jax.tree_util.tree_structure(x) for x in items}
     if len(structs) > 1:
         raise ValueError("batch items must have the same structure (type, static fields and None-ness)")
-    return Batch(jax.tree_util.tree_map(lambda *xs: np.stack([np.asarray(x, dtype=float) for x in xs]), *items),
-                 len(items))
+    return Batch(jax.tree_util.tree_map(lambda *xs: np.stack([_leaf(x) for x in xs]), *items), len(items))
+
+
+def _leaf(x):
+    """A leaf as a float array (unsigned integers, the sensors' noise seeds, keep their type)."""
+    arr = np.asarray(x)
+    return arr if np.issubdtype(arr.dtype, np.unsignedinteger) else np.asarray(x, dtype=float)
 
 
 class SweepResult(NamedTuple):
@@ -90,8 +95,9 @@ class SweepResult(NamedTuple):
     :data:`vbi_jax.STATUS`) and first failing sample (−1: none); ``rms_window`` (B, 2) [s]; the
     metrics — peaks ``max_*`` with their instants ``t_max_*``, per actuator (B, n_u) for ``force``, per
     vehicle (B, V) for ``car_acc``, per suspension element for ``stroke``, per wheel (B, m) for
-    ``wheel_load`` (|ΔQ/Q|) and ``wheel_unloading``, per actuator for ``power``; RMS values ``rms_*``,
-    the mean power drawn ``mean_power`` (B, n_u); the
+    ``wheel_load`` (|ΔQ/Q|) and ``wheel_unloading``, per actuator for ``power`` and ``bump_force``; RMS
+    values ``rms_*``, the mean power drawn ``mean_power`` and the time on the bump stop
+    ``bump_contact_time`` [s] (B, n_u); the
     comfort-weighted ``rms_body_acc_wk``, ``rms_body_acc_wb``, ``rms_car_acc_wk``, Sperling's
     ``sperling_wz`` and EN 12299's ``en12299_nz``; ``histories``: the batched
     :class:`~vbi_jax.Trajectory` if requested (entries padded to the longest), else ``None``.
@@ -123,6 +129,8 @@ class SweepResult(NamedTuple):
     t_max_wheel_unloading: np.ndarray
     max_power: np.ndarray
     t_max_power: np.ndarray
+    max_bump_force: np.ndarray
+    t_max_bump_force: np.ndarray
     rms_body_disp: np.ndarray
     rms_body_acc: np.ndarray
     rms_body_acc_wk: np.ndarray
@@ -132,6 +140,7 @@ class SweepResult(NamedTuple):
     rms_force: np.ndarray
     rms_stroke: np.ndarray
     mean_power: np.ndarray
+    bump_contact_time: np.ndarray
     rms_car_acc: np.ndarray
     rms_car_acc_wk: np.ndarray
     histories: Trajectory | None = None

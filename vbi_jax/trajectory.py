@@ -90,7 +90,9 @@ class Trajectory(NamedTuple):
     saturation at the force limit and ``raw_demand`` before it (T, n_u) [N]; ``actuator_power``
     U_j·v_j (T, n_u) [W], the power each actuator delivers to the vehicle, ``v_j`` its extension rate
     (body point minus wheel ḃ_j − ż_j for primary actuators, the secondary suspension's deflection rate
-    for secondary ones; negative: the actuator absorbs power); ``modal`` q, ``modal_vel``
+    for secondary ones; negative: the actuator absorbs power); ``actuator_stroke`` (T, n_u) [m] each
+    actuator's extension from equilibrium (``b_j − z_j`` or the secondary deflection); ``bump_force``
+    (T, n_u) [N] the bump stop's force along each actuator's line (zeros without one); ``modal`` q, ``modal_vel``
     q̇ and ``modal_acc`` q̈ (T, n), so :meth:`deflection` and :meth:`deck_acceleration` give w(x, t) and
     ẅ(x, t); ``midspan`` w(L/2, t) (T,) [m]; ``bridge`` the span; ``status`` (int32): the
     :data:`STATUS` code of the run (0 ``ok``, 1 ``non-finite``, 2 ``out of bounds``: a suspension
@@ -126,6 +128,8 @@ class Trajectory(NamedTuple):
     demand: jnp.ndarray
     raw_demand: jnp.ndarray
     actuator_power: jnp.ndarray
+    actuator_stroke: jnp.ndarray
+    bump_force: jnp.ndarray
     modal: jnp.ndarray
     modal_vel: jnp.ndarray
     modal_acc: jnp.ndarray
@@ -199,7 +203,8 @@ def from_records(system: CoupledSystem, records, ks, dt, actuator) -> Trajectory
         point_vel=ev.kin.point_vel, wheel_disp=ev.kin.wheel_disp, wheel_vel=ev.kin.wheel_vel,
         wheel_acc=ev.wheel_acc, axle_position=system.speed * t[:, None] + system.lead[None, :], on_span=ev.on_span,
         contact_force=ev.contact_force, wheel_load_ratio=(ev.contact_force - static) / static, force=force,
-        demand=actuator.saturate(raw), raw_demand=raw, actuator_power=force * ev.actuator_rate, modal=q,
+        demand=actuator.saturate(raw), raw_demand=raw, actuator_power=force * ev.actuator_rate,
+        actuator_stroke=ev.actuator_stroke, bump_force=ev.bump_force, modal=q,
         modal_vel=qd, modal_acc=ev.xdot[:, 2 * nb + n:],
         midspan=deflection(bridge, q, jnp.asarray([bridge.L / 2], records.dtype))[:, 0], vehicle_disp=r,
         vehicle_vel=rd, vehicle_acc=rdd, car_disp=car_signals(plant, r), car_acc=car_signals(plant, rdd),

@@ -24,8 +24,8 @@ import jax
 from .case import DT, N_MODES, STEPS
 from .profile import memory_section, profile_section
 from .report import ratios, write_bench
-from .sections import (baselines_section, gradient_section, precision_section, rollout_section, scaling_section,
-                       sweep_section, tuning_section)
+from .sections import (baselines_section, gradient_section, hardware_section, precision_section, rollout_section,
+                       scaling_section, sweep_section, tuning_section)
 
 __all__ = ["run_bench", "write_bench"]
 
@@ -44,6 +44,7 @@ def run_bench(full: bool = False, repeats: int | None = None, log: Callable[[str
              ("baselines", lambda: baselines_section(repeats, 3000 if full else 1000,
                                                      (1e-5, 1e-6, 1e-7, 1e-8, 1e-9) if full else (1e-6, 1e-8))),
              ("gradient", lambda: gradient_section(repeats)),
+             ("hardware", lambda: hardware_section(repeats)),
              ("profile", lambda: profile_section(repeats)),
              ("sweep", lambda: sweep_section(repeats, devices_check=full)),
              ("scaling", lambda: scaling_section((4, 8, 16, 32, 64, 128) if full else (4, 16, 64),

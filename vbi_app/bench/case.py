@@ -9,6 +9,8 @@ N_MODES = 4
 GOALS = {
     "rollout_over_floor": ("single rollout / compiled scalar floor", "<=", 1.5),
     "grad_over_forward": ("value_and_grad (forward mode, 3 gains: the tuner's) / forward", "<=", 2.5),
+    "hardware_over_ideal": ("rollout with the default sensors and every actuator limit / exact kinematics and "
+                            "ideal actuator, per step", "<=", 1.3),
     "sweep_over_floor": ("sweep per speed-step / compiled floor per step", "<=", 0.35),
     "scipy_over_rollout": ("scipy RK45 (matched accuracy) / single rollout", ">=", 50.0),
     "modes_exponent": ("cost per step against n_modes (log–log fit over the measured range)", "<=", 1.0),

@@ -29,6 +29,8 @@ def ratios(res: dict) -> dict:
     values = {
         "rollout_over_floor": fw_paired / floor if floor and fw_paired else None,
         "grad_over_forward": g["forward"]["us_per_step"]["min"] / g["value"]["us_per_step"]["min"],
+        "hardware_over_ideal": (res["hardware"]["hardware"]["us_per_step"]["min"]
+                                / res["hardware"]["ideal"]["us_per_step"]["min"]) if "hardware" in res else None,
         "sweep_over_floor": res["sweep"]["us_per_speed_step"] / floor if floor else None,
         "scipy_over_rollout": scipy_s / (fw_ref * STEPS * 1e-6) if scipy_s else None,
         "modes_exponent": res["scaling"]["n_modes_exponent"],
@@ -45,6 +47,11 @@ def ratios(res: dict) -> dict:
                                  "value": res["baselines"]["numpy_rk4"]["us_per_step"]["min"] / fw_ref}
     out["scipy_over_floor"] = {"label": "scipy RK45 (matched accuracy) / compiled scalar floor",
                                "value": scipy_s / (floor * STEPS * 1e-6) if scipy_s and floor else None}
+    if "hardware" in res:
+        hg = res["hardware"]["grad"]
+        out["hardware_grad_over_forward"] = {
+            "label": "value_and_grad (forward mode) / loss, with the sensors and actuator limits",
+            "value": hg["forward"]["min"] / hg["value"]["min"]}
     out["reverse_grad_over_forward"] = {"label": "value_and_grad by reverse mode / forward",
                                         "value": g["reverse"]["us_per_step"]["min"] / g["value"]["us_per_step"]["min"]}
     out["sweep_over_rollout"] = {"label": "sweep per speed-step / single rollout per step",

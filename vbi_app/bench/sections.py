@@ -64,6 +64,43 @@ def tuner_cost(steps: int | None = None):
     return (lambda th: problem.cost(th, prep.data, prep.structure)), jnp.asarray(prep.space.coordinates(prep.template))
 
 
+HARDWARE_ACTUATOR = vj.Actuator(force_limit=5000.0, tau=5e-3, rate_limit=2e5, order=2,
+                                bump_stop=vj.BumpStop(clearance=0.03))
+"""The realistic case's actuator in the benchmark: every limit on (force, rate, second-order lag, bump stop)."""
+
+
+def hardware_section(repeats: int) -> dict:
+    """The sensor and actuator layer's cost: the paper case's PID with the default :class:`~vbi_jax.Sensors`
+    and :data:`HARDWARE_ACTUATOR` against the same PID on exact kinematics and the ideal actuator (the
+    paper's rollout), per step in alternation, each as ``simulate`` runs it; and forward-mode
+    value_and_grad through the layer (the tuner's) against the loss alone, on one flat loop."""
+    gains = ctl.PAPER_PID_GAINS
+    fns = {"ideal": forward(STEPS, controller=ctl.PID(*gains)),
+           "hardware": forward(STEPS, controller=ctl.PID(*gains, actuator=HARDWARE_ACTUATOR, sensors=vj.Sensors()))}
+    out: dict[str, Any] = {}
+    for name, fn in fns.items():
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        out[name] = {"compile_s": time.perf_counter() - t0}
+    times = interleaved(fns, 2 * repeats)
+    for name in fns:
+        out[name]["us_per_step"] = per_step(times[name], STEPS)
+    veh, br = paper_bogie(), paper_bridge()
+    run = vj.Run(dt=DT, duration=STEPS * DT, n_modes=N_MODES)
+
+    def loss(g):
+        c = ctl.PID(g[0], g[1], g[2], actuator=HARDWARE_ACTUATOR, sensors=vj.Sensors())
+        tr = vj.rollout(vj.plan(veh, br, c, speed=SPEED, run=run), vj.History(), vj.Executor(block=1))
+        return jnp.sqrt(jnp.mean(tr.body_acc ** 2))
+
+    x = jnp.asarray(gains, float)
+    compiled = {"value": jax.jit(loss).lower(x).compile(),
+                "forward": jax.jit(value_and_grad_forward(loss)).lower(x).compile()}
+    times = interleaved({k: (lambda fn=fn: fn(x)) for k, fn in compiled.items()}, repeats)
+    out["grad"] = {k: per_step(times[k], STEPS) for k in compiled}
+    return out
+
+
 def rollout_section(repeats: int) -> dict:
     fn = forward(STEPS)
     t0 = time.perf_counter()
