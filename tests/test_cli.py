@@ -92,8 +92,30 @@ def test_tune_command_writes_json_and_figures(tmp_path, capsys):
     assert "tuned: c_sky" in capsys.readouterr().out
 
 
+def test_tune_the_realistic_problem_prints_training_and_validation(tmp_path, capsys):
+    out = tmp_path / "real"
+    rc = main(["tune", "--controller", "skyhook", "--speeds-kmh", "250", "--dt", "5e-4", "--max-steps", "1",
+               "--sensors", "--rate-limit", "2e5", "--lag-order", "2", "--actuator-tau", "3e-3", "--stroke-limit", "0.03",
+               "--track", "german-low", "--track-seeds", "1", "--approach", "30", "--noise-seeds", "0",
+               "--holdout-speeds-kmh", "280", "--holdout-track-seeds", "7", "--holdout-noise-seeds", "5",
+               "--window", "crossing", "--objective", "rms_body_acc_wk", "--quiet", "--out", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "validation (held out)" in text and "generalisation gap" in text
+    data = json.loads((out / "tune.json").read_text())
+    s = data["settings"]
+    assert s["sensors"]["sample_rate_hz"] == 1000.0 and s["lag_order"] == 2 and s["bump_stop"]["clearance_m"] == 0.03
+    rows = data["metrics"]["validation"]["after"]["entries"]
+    assert [(round(r["speed_kmh"]), r["track"], r["seed"]) for r in rows] == [(280, 0, 5)]
+
+
 @pytest.mark.parametrize("args, needle", [
     (["tune", "--force-limit", "-1"], "--force-limit"),
+    (["tune", "--stroke-limit", "0"], "--stroke-limit"),
+    (["tune", "--rate-limit", "-2"], "--rate-limit"),
+    (["tune", "--noise-seeds", "1"], "no sensors"),
+    (["tune", "--holdout-track-seeds", "3"], "rough --track"),
+    (["tune", "--holdout-speeds-kmh", "-3"], "--holdout-speeds-kmh"),
     (["tune", "--force-limit", "0"], "--force-limit"),
     (["tune", "--actuator-tau", "-0.1"], "tau"),
     (["tune", "--max-steps", "0"], "max_steps"),

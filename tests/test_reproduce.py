@@ -76,6 +76,27 @@ def test_reproduce_rough_quick_writes_every_file(tmp_path):
     assert out / "README.md" in paths and "quick mode" in (out / "README.md").read_text()
 
 
+def test_reproduce_control_quick_writes_every_file(tmp_path):
+    from vbi_app.studies.control import COLUMNS, write
+
+    out = tmp_path / "control"
+    paths = write(out, quick=True)
+    for name in ("pareto_force.png", "pareto_stroke.png"):
+        assert (out / name).read_bytes()[:4] == b"\x89PNG"
+    summary = json.loads((out / "summary.json").read_text())
+    rows = summary["controllers"]
+    assert {"passive", "LQG", "Skyhook tuned", "PID tuned", "LQG, K tuned", "LQR (exact state, reference)"} <= set(rows)
+    for name, row in rows.items():
+        assert set(COLUMNS) <= set(row["validation"]) and isinstance(row["validation"]["feasible"], bool), name
+    assert rows["passive"]["validation"]["rms_force"] == 0.0
+    # every tuning reports its training and validation costs and the gap between them
+    for name, t in summary["tuning"].items():
+        assert t["gap"] == pytest.approx(t["validation"] / t["training"] - 1), name
+    assert all({"claim", "value", "met"} <= set(c) for c in summary["checks"])
+    readme = (out / "README.md").read_text()
+    assert "quick mode" in readme and "| LQG |" in readme and out / "README.md" in paths
+
+
 def test_reproduce_train_quick_writes_every_file(tmp_path):
     from vbi_app.studies.train import write
 

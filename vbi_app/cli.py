@@ -138,6 +138,22 @@ def _tune_parser(sub) -> None:
                    help="how the cost is reduced over speeds and samples")
     t.add_argument("--per-actuator", action="store_true", help="one gain per actuator instead of shared")
     t.add_argument("--penalty", type=float, default=0.0, help="weight of the smooth force-excess penalty")
+    t.add_argument("--rate-limit", type=float, default=None, help="actuator rate limit [N/s]")
+    t.add_argument("--lag-order", type=int, default=1, choices=(1, 2), help="actuator lag order (2: two lags in series)")
+    t.add_argument("--stroke-limit", type=float, default=None, help="bump stop beyond this stroke [m]")
+    t.add_argument("--sensors", action="store_true",
+                   help="the controller reads the default vbi_jax.Sensors (noise, bias, sampling, delay) instead of "
+                        "the exact kinematics")
+    t.add_argument("--track", default="smooth", help="rail profile to tune on (as `simulate --track`)")
+    t.add_argument("--track-seeds", type=int, nargs="+", default=[0], help="seeds of the sampled --track profiles")
+    t.add_argument("--approach", type=float, default=0.0, help="rigid track before the span [m]")
+    t.add_argument("--noise-seeds", type=int, nargs="+", default=None, help="sensor-noise seeds to tune over")
+    t.add_argument("--holdout-speeds-kmh", type=float, nargs="+", default=None,
+                   help="a validation set: speeds [km/h] (the tuned gains are measured on it, not tuned on it)")
+    t.add_argument("--holdout-track-seeds", type=int, nargs="+", default=None, help="validation: --track seeds")
+    t.add_argument("--holdout-noise-seeds", type=int, nargs="+", default=None, help="validation: noise seeds")
+    t.add_argument("--holdout-mass", type=float, default=0.0,
+                   help="validation: also the body mass lowered and raised by this fraction")
     t.add_argument("--constraint", action="append", default=[], metavar="METRIC=LIMIT",
                    help="an upper limit on a metric on every entry, SI units (repeatable), e.g. "
                         "max_force=900, max_stroke=0.02, max_wheel_unloading=0.6; enforced by an augmented "
@@ -162,15 +178,17 @@ def _bench_parser(sub) -> None:
 
 def _reproduce_parser(sub) -> None:
     r = sub.add_parser("reproduce", help="the paper's figures and tables into results/paper/, then the tuning, "
-                                         "rough-track and train studies")
+                                         "rough-track, realistic-control and train studies")
     r.add_argument("--out", default="results/paper", help="output directory")
     r.add_argument("--tuning-out", default="results/tuning", help="output directory of the tuning cases")
     r.add_argument("--rough-out", default="results/rough_track",
                    help="output directory of the rough-track comparison")
+    r.add_argument("--control-out", default="results/control",
+                   help="output directory of the realistic control problem (sensors, actuator limits, LQG, validation)")
     r.add_argument("--train-out", default="results/train",
                    help="output directory of the 8-car train study (deck acceleration, passenger comfort)")
     r.add_argument("--no-tuning", action="store_true",
-                   help="only the paper's figures and tables (no tuning, no rough-track or train study)")
+                   help="only the paper's figures and tables (no tuning, rough-track, control or train study)")
     r.add_argument("--quick", action="store_true",
                    help="smoke test: dt = 4e-4 s, 15 sweep speeds, no SMC gain search, two tuning iterations")
 

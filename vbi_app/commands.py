@@ -6,6 +6,7 @@ output folder or writes a file; results are written atomically (:mod:`vbi_jax.io
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -214,27 +215,66 @@ def parse_constraints(items) -> dict:
     return out
 
 
+def tune_actuator(args) -> vj.Actuator:
+    """The actuator of ``vbi-jax tune``'s options, refused by option name."""
+    if not math.isinf(args.force_limit):
+        check_positive("--force-limit", args.force_limit)
+    if args.stroke_limit is not None:
+        check_positive("--stroke-limit", args.stroke_limit)
+    if args.rate_limit is not None:
+        check_positive("--rate-limit", args.rate_limit)
+    stop = None if args.stroke_limit is None else vj.BumpStop(args.stroke_limit)
+    return vj.Actuator(force_limit=args.force_limit, tau=args.actuator_tau, period=args.period,
+                       rate_limit=args.rate_limit, bump_stop=stop, order=args.lag_order)
+
+
+def tune_sets(args, vehicle, bridge) -> tuple[list | None, tuning.Holdout | None]:
+    """The training profiles of ``--track``/``--track-seeds`` and the ``--holdout-*`` validation set."""
+    for name in ("track_seeds", "noise_seeds", "holdout_track_seeds", "holdout_noise_seeds"):
+        for seed in getattr(args, name) or ():
+            if seed < 0:
+                raise ValueError(f"--{name.replace('_', '-')} must be integers >= 0, got {seed}")
+    tracks = None if args.track == "smooth" else [track_from_spec(args.track, s) for s in args.track_seeds]
+    held = (args.holdout_speeds_kmh, args.holdout_track_seeds, args.holdout_noise_seeds, args.holdout_mass)
+    if not any(held):
+        return tracks, None
+    for v in args.holdout_speeds_kmh or ():
+        check_positive("--holdout-speeds-kmh", v)
+    held_tracks = None
+    if args.holdout_track_seeds:
+        if tracks is None:
+            raise ValueError("--holdout-track-seeds needs a rough --track")
+        held_tracks = [track_from_spec(args.track, s) for s in args.holdout_track_seeds]
+    scenarios = tuning.scenario_grid(vehicle, bridge, body_mass=args.holdout_mass) if args.holdout_mass else None
+    speeds = None if args.holdout_speeds_kmh is None else [v * KMH for v in args.holdout_speeds_kmh]
+    return tracks, tuning.Holdout(speeds=speeds, scenarios=scenarios, tracks=held_tracks,
+                                  seeds=args.holdout_noise_seeds)
+
+
 def tune(args) -> int:
     """``vbi-jax tune``: gains tuned by gradients into tune.json and figures."""
     vehicle, bridge = vj.paper_bogie(), vj.paper_bridge()
     constraints = parse_constraints(args.constraint) or None  # tune checks them by name before compiling
     kmh, case = _tune_speeds(args)
-    if not math.isinf(args.force_limit):
-        check_positive("--force-limit", args.force_limit)
-    actuator = vj.Actuator(force_limit=args.force_limit, tau=args.actuator_tau, period=args.period)
+    actuator = tune_actuator(args)
     scenarios = tuning.scenario_grid(vehicle, bridge, body_mass=args.perturb_mass, stiffness=args.perturb_stiffness)
     if len(scenarios) > 1:
         case += "_samples"
+    tracks, held = tune_sets(args, vehicle, bridge)
     start = tune_start(args.controller, actuator, args.boundary)
+    if args.sensors:
+        start = dataclasses.replace(start, sensors=vj.Sensors())
     out = args.out or f"results/tuning/{args.controller}_{case}"
     checkpoint = Path(out) / "checkpoint.npz"  # tune() creates its folder once every input is validated
     if args.resume and not checkpoint.exists():
         raise ValueError(f"--resume: no checkpoint at {str(checkpoint)!r}")
     objective = tuning.parse(args.objective, penalty=args.penalty, reduction=args.reduction)
-    result = tuning.tune(vehicle, bridge, start, speeds=kmh * KMH, run=run_from_args(args, window=args.window),
+    result = tuning.tune(vehicle, bridge, start, speeds=kmh * KMH,
+                         run=run_from_args(args, window=args.window, approach=args.approach),
                          objective=objective, gains=tuning.Gains(per_actuator=args.per_actuator),
                          optimizer=tuning.Optimizer(args.optimizer, args.max_steps, args.rtol, gradient=args.gradient),
-                         scenarios=scenarios, constraints=constraints, progress=not args.quiet,
+                         scenarios=scenarios, constraints=constraints, progress=not args.quiet, tracks=tracks,
+                         seeds=args.noise_seeds, validation=held,
                          checkpoint=tuning.Checkpoint(checkpoint, args.checkpoint_every, args.resume))
     reference = vj.paper_pid() if args.controller != "pid" else None
     paths = write_tune(result, out, vehicle, bridge, reference=reference, label=f"tuned {args.controller}")
@@ -250,6 +290,11 @@ def tune(args) -> int:
         state = "binds" if row["binding"] else ("met" if row["satisfied"] else "VIOLATED")
         print(f"constraint {name} <= {row['limit']:g} {row['units']}: {row['value']:.4g} ({state}, "
               f"multiplier {row['multiplier']:.3g})")
+    g = result.generalisation()
+    if g is not None:
+        print(f"training cost {g['training_before']:.5g} -> {g['training']:.5g} {units}; validation (held out) "
+              f"{g['validation_before']:.5g} -> {g['validation']:.5g} {units}; generalisation gap "
+              f"{100 * g['gap']:+.1f} %")
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 
@@ -271,7 +316,8 @@ def bench(args) -> int:
 
 def reproduce_all(args) -> int:
     """``vbi-jax reproduce``: the paper's figures and the studies into results/."""
-    outs = {"paper": args.out, "tuning": args.tuning_out, "rough_track": args.rough_out, "train": args.train_out}
+    outs = {"paper": args.out, "tuning": args.tuning_out, "rough_track": args.rough_out, "control": args.control_out,
+            "train": args.train_out}
     stages = ("paper",) if args.no_tuning else reproduce.STAGES
     for stage, paths in reproduce.run(stages, outs, quick=args.quick):
         print(f"{stage}: wrote " + ", ".join(str(p) for p in paths))

@@ -6,9 +6,9 @@ import time
 from pathlib import Path
 from typing import Iterator
 
-from .studies import paper, rough_track, train, tuning_cases
+from .studies import control, paper, rough_track, train, tuning_cases
 
-STAGES = ("paper", "tuning", "rough_track", "train")
+STAGES = ("paper", "tuning", "rough_track", "control", "train")
 """The stages in the order they run (the later ones use the paper's constants, not its outputs)."""
 
 
@@ -16,7 +16,8 @@ def _paper(out, quick: bool):
     return paper.write(out, quick=quick, search=None if quick else paper.search_smc_gains())
 
 
-WRITERS = {"paper": _paper, "tuning": tuning_cases.write, "rough_track": rough_track.write, "train": train.write}
+WRITERS = {"paper": _paper, "tuning": tuning_cases.write, "rough_track": rough_track.write, "control": control.write,
+           "train": train.write}
 
 
 def run(stages, outs: dict, quick: bool = False) -> Iterator[tuple[str, list[Path]]]:

@@ -126,8 +126,17 @@ def _baseline_lines(res: dict) -> list[str]:
               f"{gf['compile_s']:.1f} s; by reverse mode (rematerialised scan): {grv['us_per_step']['min']:.3g} "
               f"µs/step, {r['reverse_grad_over_forward']['value']:.2f}× forward, compile {grv['compile_s']:.1f} s; "
               f"the two gradients agree to {gr['max_rel_diff']:.1e}. The loss alone, forward and reverse mode are "
-              f"measured in alternation (the loss: {gr['value']['us_per_step']['min']:.3g} µs/step).",
-              "", "## Sweep", ""]
+              f"measured in alternation (the loss: {gr['value']['us_per_step']['min']:.3g} µs/step)."]
+    hw = res.get("hardware")
+    if hw:
+        lines.append(f"- the sensor and actuator layer (default `vj.Sensors()`, a 5 kN actuator with a second-order "
+                     f"lag, a rate limit and a bump stop) against the exact kinematics and the ideal actuator, as "
+                     f"`simulate` runs them, in alternation: {hw['hardware']['us_per_step']['min']:.3g} against "
+                     f"{hw['ideal']['us_per_step']['min']:.3g} µs/step ({r['hardware_over_ideal']['value']:.2f}×); "
+                     f"forward-mode value_and_grad through it (3 PID gains, one flat loop): "
+                     f"{hw['grad']['forward']['min']:.3g} against {hw['grad']['value']['min']:.3g} µs/step for the "
+                     f"loss ({r['hardware_grad_over_forward']['value']:.2f}×).")
+    lines += ["", "## Sweep", ""]
     return lines
 
 
