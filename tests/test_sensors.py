@@ -26,7 +26,7 @@ def test_noise_has_the_stated_spectral_density():
     # ≈ 0.3 %, so the mean must be S² within 3 % and no band of 500 Hz may stray by more than 15 %.
     sensors = vj.Sensors(seed=7)
     c = chain(sensors, 2, DT)
-    noise = np.concatenate([np.asarray(c.noise(i, 2**15, jnp.float64)) for i in range(4)])
+    noise = np.concatenate([np.asarray(c.inputs(i, 2**15, jnp.float64))[:, :4] for i in range(4)])
     f, psd = signal.welch(noise, fs=1 / DT, nperseg=1024, axis=0)
     band = (f > 10) & (f < 4000)
     for col, density in ((0, 100 * MICRO_G), (1, 100 * MICRO_G), (2, 5e-6), (3, 5e-6)):
@@ -38,8 +38,8 @@ def test_noise_has_the_stated_spectral_density():
     # independent chunks and channels, reproducible per seed, different across seeds
     assert abs(np.corrcoef(noise[:2**15, 0], noise[2**15:2 * 2**15, 0])[0, 1]) < 0.03
     assert abs(np.corrcoef(noise[:, 0], noise[:, 1])[0, 1]) < 0.02
-    np.testing.assert_array_equal(noise[:100], np.asarray(chain(sensors, 2, DT).noise(0, 100, jnp.float64)))
-    assert not np.allclose(noise[:100], np.asarray(chain(sensors.replace(seed=8), 2, DT).noise(0, 100, jnp.float64)))
+    np.testing.assert_array_equal(noise[:100], np.asarray(chain(sensors, 2, DT).inputs(0, 100, jnp.float64))[:, :4])
+    assert not np.allclose(noise[:100], np.asarray(chain(sensors.replace(seed=8), 2, DT).inputs(0, 100, jnp.float64))[:, :4])
 
 
 @pytest.mark.parametrize("order", [1, 2])
@@ -54,13 +54,13 @@ def _run_chain(sensors, acc, n=1):
     """Drive the signal chain with accelerations ``acc`` (T,) on ``n`` actuators; the measurement it
     gives the controller after each step (T,) of point_acc, point_vel and point_disp."""
     c = chain(sensors, n, DT)
-    state = c.init(jnp.float64)
+    state = c.pack(c.init(jnp.float64))
 
     def step(state, inp):
         a, take = inp
         zero = jnp.zeros((n,))
-        state = c.update(state, jnp.full((n,), a), zero, zero, jnp.concatenate([jnp.zeros((2 * n,)), take[None]]))
-        m = c.measurement(state)
+        state = c.step(state, jnp.full((n,), a), zero, zero, jnp.concatenate([jnp.zeros((2 * n,)), take[None]]))
+        m = c.measurement(c.unpack(state))
         return state, (m.point_acc[0], m.point_vel[0], m.point_disp[0])
 
     flags = np.asarray(c.inputs(0, acc.shape[0], jnp.float64))[:, -1]

@@ -170,18 +170,23 @@ def _period(actuator: Actuator, sensors: Sensors | None) -> float:
     return period
 
 
+def _regulator(vehicle, speed: float, period: float, weights: Weights, track: TrackModel):
+    """``(model, Ad, Bd, Qd, K)``: the model, its zero-order-hold discretisation over ``period`` [s] with
+    the process noise's covariance, and python-control's ``dlqr`` gain for the weights."""
+    model = linear_model(vehicle, speed, track)
+    Ad, Bd, Qd = discretise(model, period)
+    Q, R, N = cost_matrices(model, weights)
+    K, _, _ = control.dlqr(Ad, Bd, Q, R, N)
+    return model, Ad, Bd, Qd, np.asarray(K)
+
+
 def lqr(vehicle, speed: float, actuator: Actuator, weights: Weights = Weights(),
         track: TrackModel = TrackModel()) -> ObserverFeedback:
     """python-control's ``dlqr`` gain for the weights, on the exact state (``sensors=None``), over the
     actuator's control period."""
-    period = _period(actuator, None)
-    model = linear_model(vehicle, speed, track)
-    Ad, Bd, _ = discretise(model, period)
-    Q, R, N = cost_matrices(model, weights)
-    K, _, _ = control.dlqr(Ad, Bd, Q, R, N)
-    p = model.C.shape[0]
-    n = Ad.shape[0]
-    return ObserverFeedback(Ad, Bd, model.C, model.D, np.zeros((n, p)), np.asarray(K), actuator=actuator)
+    model, Ad, Bd, _, K = _regulator(vehicle, speed, _period(actuator, None), weights, track)
+    return ObserverFeedback(Ad, Bd, model.C, model.D, np.zeros((Ad.shape[0], model.C.shape[0])), K,
+                            actuator=actuator)
 
 
 def lqg(vehicle, speed: float, actuator: Actuator, sensors: Sensors, dt: float, weights: Weights = Weights(),
@@ -195,10 +200,7 @@ def lqg(vehicle, speed: float, actuator: Actuator, sensors: Sensors, dt: float, 
     if not isinstance(sensors, Sensors):
         raise ValueError(f"lqg needs the vbi_jax.Sensors the controller reads, got {type(sensors).__name__}")
     period = _period(actuator, sensors)
-    model = linear_model(vehicle, speed, track)
-    Ad, Bd, Qd = discretise(model, period)
-    Q, R, N = cost_matrices(model, weights)
-    K, _, _ = control.dlqr(Ad, Bd, Q, R, N)
+    model, Ad, Bd, Qd, K = _regulator(vehicle, speed, period, weights, track)
     # the sensors' biases as random-walk states of the filter, y = C x + D f + b (regulated: no gain on them)
     n, p, nu = Ad.shape[0], model.C.shape[0], model.B.shape[1]
     Aa = np.block([[Ad, np.zeros((n, p))], [np.zeros((p, n)), np.eye(p)]])
@@ -207,5 +209,5 @@ def lqg(vehicle, speed: float, actuator: Actuator, sensors: Sensors, dt: float, 
     drift = np.repeat([float(sensors.accelerometer.bias), float(sensors.deflection.bias)], nu) ** 2 * period / bias_time
     Qa = scipy.linalg.block_diag(Qd, np.diag(np.maximum(drift, 1e-30)))
     L, _, _ = control.dlqe(Aa, np.eye(n + p), Ca, Qa, measurement_noise(sensors, nu, dt))
-    Ka = np.hstack([np.asarray(K), np.zeros((nu, p))])
+    Ka = np.hstack([K, np.zeros((nu, p))])
     return ObserverFeedback(Aa, Ba, Ca, model.D, np.asarray(L), Ka, actuator=actuator, sensors=sensors)

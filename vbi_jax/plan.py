@@ -27,7 +27,7 @@ from .params import Bridge, Vehicle
 from .rollout import Crossing
 from .train import Train
 from .train import geometry as vehicle_geometry
-from .validate import check_int, check_positive, check_real, is_concrete
+from .validate import check_int, check_positive, check_real, is_concrete, whole_number
 
 VEHICLE_TYPES = (Vehicle, Car, Train)
 """What ``simulate``, ``sweep`` and ``tune`` run: one rigid body on axles, a full car, or a train of either."""
@@ -168,8 +168,8 @@ def control_every(period, dt) -> int:
     if not is_concrete((period, dt)):
         raise ValueError("controller period and dt must be concrete numbers (not traced) to set the control rate")
     ratio = float(period) / float(dt)
-    m = round(ratio)
-    if m < 1 or abs(ratio - m) > 1e-6 * max(1.0, ratio):
+    m = whole_number(ratio)
+    if m is None:
         raise ValueError(f"controller period must be a positive whole multiple of dt = {float(dt):g} s, "
                          f"got period = {float(period):g} s ({ratio:g} steps)")
     return m

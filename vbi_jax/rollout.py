@@ -244,9 +244,9 @@ def time_loop(c: Crossing, system, executor: Executor) -> Loop:
 
     r0, rd0 = (jnp.asarray(a, dtype) for a in c.initial_body)
     zero_force = jnp.zeros((nu,), dtype)
-    carry0 = (jnp.concatenate([r0, rd0, jnp.zeros((2 * n_modes,), dtype)]), actuator.pack(actuator.init(nu, dtype)), zero_force,
-              c.controller.init(ctx), () if chain is None else chain.pack(chain.init(dtype)), jax.tree_util.tree_map(lambda a: a[0], stage_rows(jnp.zeros((1,), dtype))),
-              jnp.zeros((), jnp.int32))
+    carry0 = (jnp.concatenate([r0, rd0, jnp.zeros((2 * n_modes,), dtype)]), actuator.pack(actuator.init(nu, dtype)),
+              zero_force, c.controller.init(ctx), () if chain is None else chain.pack(chain.init(dtype)),
+              jax.tree_util.tree_map(lambda a: a[0], stage_rows(jnp.zeros((1,), dtype))), jnp.zeros((), jnp.int32))
     return Loop(carry0, run_chunk, chunk, -(-n_steps // chunk), record_size)
 
 

@@ -39,7 +39,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .pytree import pytree_dataclass, static_field
-from .validate import check_int, check_nonnegative, check_positive, check_real, check_scalar, is_concrete
+from .validate import (check_int, check_nonnegative, check_positive, check_real, check_scalar, is_concrete,
+                       whole_number)
 
 STANDARD_GRAVITY = 9.80665
 MICRO_G = 1e-6 * STANDARD_GRAVITY
@@ -145,8 +146,8 @@ class Sensors:
         """The sample period in time steps (``dt`` [s] concrete), refusing a sample rate that is not
         ``1/dt`` divided by a whole number, and an anti-aliasing corner at or above ``1/(2dt)``."""
         ratio = 1.0 / (float(self.sample_rate) * float(dt))
-        n = round(ratio)
-        if n < 1 or abs(ratio - n) > 1e-6 * max(1.0, ratio):
+        n = whole_number(ratio)
+        if n is None:
             raise ValueError(f"Sensors.sample_rate must be 1/dt = {1 / float(dt):g} Hz divided by a whole number, "
                              f"got {float(self.sample_rate):g} Hz ({ratio:g} steps per sample)")
         nyquist = 0.5 / float(dt)
@@ -285,10 +286,6 @@ class Chain(NamedTuple):
         take = (((ks + 1) % self.every) == 0).astype(dtype)
         return jnp.concatenate([unit * self.sigma[None, :2 * self.n], take[:, None]], axis=1)
 
-    def noise(self, index, length: int, dtype):
-        """The noise of chunk ``index`` (length, 2·n_u) (the first columns of :meth:`inputs`)."""
-        return self.inputs(index, length, dtype)[:, :2 * self.n]
-
     def measurement(self, state: SensorState) -> Measurement:
         """What the controller reads now: the sample ``delay`` samples back and the estimates."""
         n = self.n
@@ -296,13 +293,10 @@ class Chain(NamedTuple):
         return Measurement(point_acc=latest[:n], stroke=latest[n:2 * n], force=latest[2 * n:],
                            point_vel=state.integ[0], point_disp=state.integ[1])
 
-    def update(self, state: SensorState, acc, stroke, force, inputs) -> SensorState:
-        """Feed the true signals at a step (each (n_u,)) and that step's row of :meth:`inputs`: its noise,
-        and whether a sample is taken after it."""
-        return self.unpack(self.step(self.pack(state), acc, stroke, force, inputs))
-
     def step(self, flat, acc, stroke, force, inputs):
-        """:meth:`update` on the packed state (what the time loop runs: one select writes it)."""
+        """Feed the true signals at a step (each (n_u,)) and that step's row of :meth:`inputs` (its noise,
+        and whether a sample is taken after it) to the packed state ``flat`` (:meth:`pack`); returns the
+        packed state after it (one select writes it)."""
         state = self.unpack(flat)
         noise = inputs[:2 * self.n]
         raw = jnp.concatenate([acc + noise[:self.n], stroke + noise[self.n:], force]) + self.bias

@@ -84,6 +84,13 @@ def check_int(name: str, value: Any, *, lower: int, upper: int | None = None) ->
     return value
 
 
+def whole_number(ratio: float) -> int | None:
+    """``ratio`` as a positive whole number (to 1e-6 relative: a period that is a multiple of a time step
+    computed in floating point), or ``None`` if it is not one."""
+    n = round(ratio)
+    return n if n >= 1 and abs(ratio - n) <= 1e-6 * max(1.0, ratio) else None
+
+
 def check_choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
     """One of ``choices``."""
     if value not in choices:

@@ -38,14 +38,16 @@ def forward(steps: int, n_modes: int = N_MODES, dt: float = DT, vehicle=None, co
     return lambda: vj.simulate(veh, br, c, speed=SPEED, run=run, dtype=dtype).body_acc
 
 
-def gain_loss(steps: int = STEPS, executor: vj.Executor | None = None):
+def gain_loss(steps: int = STEPS, executor: vj.Executor | None = None, actuator: vj.Actuator = vj.Actuator(),
+              sensors: vj.Sensors | None = None):
     """RMS body acceleration [m/s²] of the paper case as a function of the PID gains (kp, ki, kd) (3,),
-    through ``simulate`` or, with an ``executor``, the rollout laid out that way (the history kept)."""
+    behind ``actuator`` and reading ``sensors``, through ``simulate`` or, with an ``executor``, the
+    rollout laid out that way (the history kept)."""
     veh, br = paper_bogie(), paper_bridge()
     run = vj.Run(dt=DT, duration=steps * DT, n_modes=N_MODES)
 
     def loss(gains):
-        controller = ctl.PID(gains[0], gains[1], gains[2])
+        controller = ctl.PID(gains[0], gains[1], gains[2], actuator=actuator, sensors=sensors)
         if executor is None:
             tr = vj.simulate(veh, br, controller, speed=SPEED, run=run)
         else:
@@ -85,15 +87,7 @@ def hardware_section(repeats: int) -> dict:
     times = interleaved(fns, 2 * repeats)
     for name in fns:
         out[name]["us_per_step"] = per_step(times[name], STEPS)
-    veh, br = paper_bogie(), paper_bridge()
-    run = vj.Run(dt=DT, duration=STEPS * DT, n_modes=N_MODES)
-
-    def loss(g):
-        c = ctl.PID(g[0], g[1], g[2], actuator=HARDWARE_ACTUATOR, sensors=vj.Sensors())
-        tr = vj.rollout(vj.plan(veh, br, c, speed=SPEED, run=run), vj.History(), vj.Executor(block=1))
-        return jnp.sqrt(jnp.mean(tr.body_acc ** 2))
-
-    x = jnp.asarray(gains, float)
+    loss, x = gain_loss(executor=vj.Executor(block=1), actuator=HARDWARE_ACTUATOR, sensors=vj.Sensors())
     compiled = {"value": jax.jit(loss).lower(x).compile(),
                 "forward": jax.jit(value_and_grad_forward(loss)).lower(x).compile()}
     times = interleaved({k: (lambda fn=fn: fn(x)) for k, fn in compiled.items()}, repeats)

@@ -167,7 +167,8 @@ def write(out: str | Path = "results/control", quick: bool = False) -> list[Path
                                     for w in ((1000.0,) if quick else LQG_FORCES)],
               "Skyhook, c_sky": [(c, summarise(evaluate(vj.Skyhook(c, ACTUATOR, sensors=sensors), entries["validation"], dt)))
                                  for c in ((2e4,) if quick else SKYHOOK_SWEEP)]}
-    checks = _checks(rows, {n: _record(r) for n, r in tuned.items()})
+    records = {n: _record(r) for n, r in tuned.items()}
+    checks = _checks(rows, records)
     paths = [io.save_figure(_pareto(rows, fronts, "rms_force", "RMS actuator force [N]"), out / "pareto_force.png"),
              io.save_figure(_pareto(rows, fronts, "max_stroke", "peak suspension stroke [m]"), out / "pareto_stroke.png")]
     plots.plt.close("all")
@@ -175,7 +176,6 @@ def write(out: str | Path = "results/control", quick: bool = False) -> list[Path
     paths.append(io.write_csv(out / "controllers.csv", header,
                               [[n, k] + [rows[n][k][c] for c in COLUMNS] + [rows[n][k]["feasible"]]
                                for n in rows for k in ("training", "validation")]))
-    records = {n: _record(r) for n, r in tuned.items()}
     summary = {"controllers": rows, "tuning": records, "fronts": {k: [[w, f] for w, f in v] for k, v in fronts.items()},
                "checks": checks, "quick": quick, "wall_time_s": time.perf_counter() - started,
                "settings": {"actuator": tuning.result.hardware_json(ACTUATOR, sensors, len(TRAIN_NOISE)),
