@@ -108,11 +108,16 @@ def test_reproduce_train_quick_writes_every_file(tmp_path):
     assert summary["quick"] is True and summary["train"]["formation"] == "MT"
     assert set(summary["comfort_worst_car"]) == {"passive", "primary", "secondary"}
     assert summary["bridge"]["resonance_speeds_kmh"][1] == pytest.approx(5.72 * 24.275 / 2 * 3.6, rel=2e-3)
-    # the tuned suspensions improve on the passive cars at the tuning speed, within the force limit
-    at = summary["at_tuning_speeds"]["250"]
+    # each tuning ends no worse than its start on the training set, reports the held-out validation set and
+    # its constraints, and the swept suspensions stay within the force limit on rough track with sensors
     for name in ("primary", "secondary"):
-        assert at[name]["worst_car_wk_rms"] < at["passive"]["worst_car_wk_rms"]
-        assert at[name]["max_force_N"] <= summary["force_limit_N"] * (1 + 1e-12)
+        t = summary["tuning"][name]
+        assert t["training"] <= t["training_start"] * (1 + 1e-12), name
+        assert np.isfinite(t["validation"]) and t["gap"] == pytest.approx(t["validation"] / t["training"] - 1)
+        assert set(t["constraints"]) == {"max_stroke", "max_wheel_unloading"}
+        assert summary["at_tuning_speeds"]["250"][name]["max_force_N"] <= summary["force_limit_N"] * (1 + 1e-12)
+    assert summary["tracks"]["sweep"] in summary["tracks"]["validation"]
+    assert not set(summary["tracks"]["training"]) & set(summary["tracks"]["validation"])
     csv = (out / "speed.csv").read_text().splitlines()
     assert len(csv) == 1 + 3
     assert out / "README.md" in paths and "quick mode" in (out / "README.md").read_text()

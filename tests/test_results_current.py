@@ -16,7 +16,7 @@ import pytest
 import tuning
 import vbi_jax as vj
 from tuning.tuner import metrics_at, prepare
-from vbi_app.studies import paper, rough_track, train, tuning_cases
+from vbi_app.studies import control, paper, rough_track, train, tuning_cases
 
 RESULTS = pathlib.Path(__file__).resolve().parents[1] / "results"
 REL = 1e-9
@@ -156,13 +156,23 @@ def test_the_train_study_is_current(index):
     bridge = vj.zeng2014_bridge(train.ZETA)
     v = row["speed_kmh"] / 3.6
     for name in ("passive", "primary", "secondary"):
-        actuation = "primary" if name == "passive" else name
-        controller = (vj.Passive() if name == "passive"
-                      else dataclasses.replace(train.STARTS[name], **summary["tuning"][name]["gains"]))
-        res = vj.sweep(vj.zeng2014_train(train.FORMATION, actuation), bridge, controller, v,
-                       run=train.crossing_run(summary["dt_s"]), progress=False)
-        assert float(np.max(res.max_car_acc[0])) == pytest.approx(row[f"{name}_worst_car_max_acc"], rel=REL), name
-        assert float(np.max(res.rms_car_acc_wk[0])) == pytest.approx(row[f"{name}_worst_car_wk_rms"], rel=REL), name
+        gains = None if name == "passive" else summary["tuning"][name]["gains"]
+        res = train.sweep(train.FORMATION, name, train.controller(name, gains), bridge, [v], summary["dt_s"],
+                          summary["tracks"]["n_components"])
+        for column in train.FIELDS:
+            fresh = train.figure_at(res, column, 0)
+            assert fresh == pytest.approx(row[f"{name}_{column}"], rel=REL, abs=1e-300), (name, column)
         if name == "passive":
             assert float(res.max_deck_acc[0]) == pytest.approx(row["max_deck_acc_m_s2"], rel=REL)
             assert 1e3 * float(res.max_midspan[0]) == pytest.approx(row["max_midspan_mm"], rel=REL)
+
+
+def test_the_control_study_is_current():
+    # The tuned PID behind the sensors and the realistic actuator, re-evaluated on the training set from
+    # its committed gains (12 rough-track crossings): every column of its table row.
+    summary = load("control/summary.json")
+    assert summary["quick"] is False
+    train_set, _, entries = control.training_and_validation_sets(quick=False)
+    pid = vj.PID(**summary["tuning"]["PID tuned"]["gains"], actuator=control.ACTUATOR, sensors=vj.Sensors())
+    fresh = control.summarise(control.evaluate(pid, entries["training"], summary["settings"]["dt_s"]))
+    close(fresh, summary["controllers"]["PID tuned"]["training"], where="PID tuned")

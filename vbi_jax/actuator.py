@@ -156,7 +156,8 @@ class Actuator:
         return ActuatorState(zero, zero if self.order == 2 else None, None if self.rate_limit is None else zero)
 
     def pack(self, state: ActuatorState):
-        """``state`` as one vector ``[force, inner?, slewed?]`` (the time loop's carry: one buffer)."""
+        """``state`` as one vector ``[force, inner?, slewed?]`` (the time loop carries it, with the sensors'
+        state after it, in one buffer)."""
         return jnp.concatenate([part for part in state if part is not None])
 
     def unpack(self, flat) -> ActuatorState:

@@ -21,11 +21,13 @@ tuner choose it by measurement).
 from __future__ import annotations
 
 import dataclasses
+import math
 from functools import partial
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import controllers as ctl
 from .actuator import actuator_of
@@ -112,8 +114,9 @@ class Crossing:
 
 def block_size(record_size: int, stage_size: int, itemsize: int) -> int:
     """Steps per block of the time loop: the largest power of two ≤ 4 for which the block's records
-    (``record_size`` values per step) and each stage's geometry rows (``stage_size`` values per step)
-    fit in :data:`SEQUENTIAL_BUFFER_BYTES`; 1 (a flat loop) when even two do not."""
+    (``record_size`` values per step) and each stage's table (``stage_size`` values per step: its
+    geometry rows, and on the mid stage the sensors' inputs, :func:`step_tables`) fit in
+    :data:`SEQUENTIAL_BUFFER_BYTES`; 1 (a flat loop) when even two do not."""
     k = 4
     while k > 1 and k * max(record_size, stage_size) * itemsize > SEQUENTIAL_BUFFER_BYTES:
         k //= 2
@@ -169,6 +172,29 @@ def loop_layout(executor: Executor, n_steps: int, per_stage: int, record_size: i
     return -(-chunk // inner) * inner, inner  # whole blocks: the few steps past n_steps are computed and dropped
 
 
+def step_tables(rows, noise):
+    """A chunk's per-step loop inputs as two tables: the mid-stage geometry ``rows`` (a pytree whose
+    leaves are (chunk, 2, ...): the mid and end stages) flattened with the sensors' ``noise`` (chunk, E)
+    after it, and the end-stage geometry; and ``split(mid_row, end_row) -> ([mid, end], noise_row)``,
+    their inverse for one step.  Each loop level then slices one table per input (one kernel per table
+    and iteration: the fewer, the more often a body stays within the sequential executor's 8 kernels,
+    see :func:`block_size`)."""
+    leaves, tree = jax.tree_util.tree_flatten(rows)
+    shapes = [a.shape[2:] for a in leaves]
+    cuts = np.cumsum([0] + [math.prod(sh) for sh in shapes])
+    mid, end = (jnp.concatenate([a[:, i].reshape((a.shape[0], -1)) for a in leaves], axis=-1) for i in range(2))
+    if noise is not None:
+        mid = jnp.concatenate([mid, noise], axis=-1)
+
+    def unflat(v):
+        return jax.tree_util.tree_unflatten(tree, [v[a:b].reshape(sh) for a, b, sh in zip(cuts, cuts[1:], shapes)])
+
+    def split(mid_row, end_row):
+        return [unflat(mid_row), unflat(end_row)], None if noise is None else mid_row[cuts[-1]:]
+
+    return mid, end, split
+
+
 def time_loop(c: Crossing, system, executor: Executor) -> Loop:
     """Lay out ``c``'s time loop (see the module docstring and :class:`Executor`)."""
     dt, dtype, n_modes, n_steps = c.dt, jnp.result_type(c.dt), c.n_modes, c.n_steps
@@ -189,16 +215,19 @@ def time_loop(c: Crossing, system, executor: Executor) -> Loop:
         return jax.tree_util.tree_map(lambda a: a.reshape(t.shape + a.shape[1:]), rows)
 
     record_size = system.n_state + 2 * nu
-    chunk, inner = loop_layout(executor, n_steps, stage_size(m, n_modes, rail), record_size, jnp.dtype(dtype).itemsize)
+    n_inputs = 0 if chain is None else chain.n_inputs  # the sensors' per-step inputs ride on the mid-stage rows
+    chunk, inner = loop_layout(executor, n_steps, stage_size(m, n_modes, rail) + n_inputs, record_size,
+                               jnp.dtype(dtype).itemsize)
+
+    n_act = actuator.pack(actuator.init(nu, dtype)).shape[0]
 
     def body(carry, inputs):
         row, noise = inputs
-        x, act, demand, cstate, sstate, start, k = carry
+        x, aux, demand, cstate, start, k = carry
+        act, sstate = aux[:n_act], aux[n_act:]  # the actuator's and the sensors' states: one buffer
         t = k.astype(dtype) * dt
-        stage = row.__getitem__ if isinstance(row, list) else (  # [mid, end], or the stages on the leading axis
-            lambda i: jax.tree_util.tree_map(lambda a: a[i], row))
         g0 = unpack_geometry(start, t, n_modes, rail=rail)
-        g_mid, g_end = (unpack_geometry(stage(i), t + stage_offsets[i + 1], n_modes, rail=rail) for i in range(2))
+        g_mid, g_end = (unpack_geometry(row[i], t + stage_offsets[i + 1], n_modes, rail=rail) for i in range(2))
         kin = observe(system, x, g0)
         # the exact kinematics, or what the sensors measured up to the previous step (sensors.py)
         new_demand, new_cstate = c.controller.command(
@@ -207,7 +236,6 @@ def time_loop(c: Crossing, system, executor: Executor) -> Loop:
         demand = jnp.where(update, jnp.asarray(new_demand, dtype), demand)  # held between updates, unsaturated
         cstate = jax.tree_util.tree_map(lambda new, old: jnp.where(update, new, old), new_cstate, cstate)
         (f0, f_mid, f_end), act = actuator.respond(actuator.unpack(act), demand, stage_offsets, dt)
-        act = actuator.pack(act)
         stages = ((g0, f0), (g_mid, f_mid), (g_end, f_end))
         if chain is None:
             x_next = step_rk4(x, dt, stages)
@@ -217,7 +245,7 @@ def time_loop(c: Crossing, system, executor: Executor) -> Loop:
             sstate = chain.step(sstate, acc, actuator_extension(system, kin)[0], f0, noise)
         # Record only the state, the force and the raw demand (one small write per step); everything
         # derived from them is evaluated after the chunk, vectorised (trajectory.from_records).
-        return (x_next, act, demand, cstate, sstate, stage(1), k + 1), jnp.concatenate([x, f0, demand])
+        return (x_next, jnp.concatenate([actuator.pack(act), sstate]), demand, cstate, row[1], k + 1), jnp.concatenate([x, f0, demand])
 
     # Rematerialise each step in the backward pass: reverse mode then stores only the carry per step.
     step = jax.checkpoint(body, prevent_cse=False) if executor.remat else body
@@ -227,25 +255,24 @@ def time_loop(c: Crossing, system, executor: Executor) -> Loop:
         # The barrier keeps XLA from sinking the vectorised geometry (and noise) back into the loop body.
         rows, noise = jax.lax.optimization_barrier((stage_rows(ks.astype(dtype)[:, None] * dt + stage_offsets[None, 1:]),
                                                    None if chain is None else chain.inputs(index, chunk, dtype)))
-        if inner == 1:
-            return jax.lax.scan(step, carry, (rows, noise), unroll=executor.unroll)
+        mid, end, split = step_tables(rows, noise)
+
+        if inner == 1:  # one flat loop: one table
+            width = mid.shape[1]
+            return jax.lax.scan(lambda cc, r: step(cc, split(r[:width], r[width:])), carry,
+                                jnp.concatenate([mid, end], axis=-1), unroll=executor.unroll)
         # Blocks of ``inner`` steps, each an inner loop whose every buffer is at most 512 bytes: XLA's CPU
         # runtime then runs both loop bodies on its sequential executor (see block_size).
-        stages = [jax.tree_util.tree_map(lambda a: a[:, i].reshape((chunk // inner, inner) + a.shape[2:]), rows)
-                  for i in range(2)]
-        blocks = None if noise is None else noise.reshape((chunk // inner, inner) + noise.shape[1:])
-
-        def run_block(carry, xs):
-            stage_rows_, noise_ = xs
-            return jax.lax.scan(lambda cc, r: step(cc, (list(r[0]), r[1])), carry, (tuple(stage_rows_), noise_))
-
-        carry, records = jax.lax.scan(run_block, carry, (stages, blocks))
+        lead = (chunk // inner, inner)
+        carry, records = jax.lax.scan(lambda cc, xs: jax.lax.scan(lambda c2, r: step(c2, split(*r)), cc, xs), carry,
+                                      (mid.reshape(lead + mid.shape[1:]), end.reshape(lead + end.shape[1:])))
         return carry, records.reshape((chunk,) + records.shape[2:])
 
     r0, rd0 = (jnp.asarray(a, dtype) for a in c.initial_body)
     zero_force = jnp.zeros((nu,), dtype)
-    carry0 = (jnp.concatenate([r0, rd0, jnp.zeros((2 * n_modes,), dtype)]), actuator.pack(actuator.init(nu, dtype)),
-              zero_force, c.controller.init(ctx), () if chain is None else chain.pack(chain.init(dtype)),
+    aux0 = jnp.concatenate([actuator.pack(actuator.init(nu, dtype)),
+                            jnp.zeros((0,), dtype) if chain is None else chain.pack(chain.init(dtype))])
+    carry0 = (jnp.concatenate([r0, rd0, jnp.zeros((2 * n_modes,), dtype)]), aux0, zero_force, c.controller.init(ctx),
               jax.tree_util.tree_map(lambda a: a[0], stage_rows(jnp.zeros((1,), dtype))), jnp.zeros((), jnp.int32))
     return Loop(carry0, run_chunk, chunk, -(-n_steps // chunk), record_size)
 

@@ -194,7 +194,8 @@ class SensorState(NamedTuple):
     """The signal chain's state: ``filter`` (order, 3·n_u) the anti-aliasing filters' (transposed
     direct form II); ``held`` (delay + 1, 3·n_u) the last samples, newest first; ``integ`` (2, n_u) the
     velocity and displacement estimates.  The time loop carries
-    it packed in one vector (:meth:`Chain.pack`): one buffer, so one kernel writes it per step."""
+    it packed in one vector (:meth:`Chain.pack`), after the actuator's state in the same buffer, so that one
+    kernel writes both per step."""
 
     filter: Any
     held: Any
@@ -254,6 +255,11 @@ class Chain(NamedTuple):
     def n_channels(self) -> int:
         return 3 * self.n
 
+    @property
+    def n_inputs(self) -> int:
+        """Values per step of :meth:`inputs`."""
+        return 2 * self.n + 1
+
     def pack(self, state: SensorState):
         """``state`` as one vector ``[filter, held, integ]``."""
         return jnp.concatenate([jnp.ravel(state.filter), jnp.ravel(state.held), jnp.ravel(state.integ)])
@@ -296,21 +302,24 @@ class Chain(NamedTuple):
     def step(self, flat, acc, stroke, force, inputs):
         """Feed the true signals at a step (each (n_u,)) and that step's row of :meth:`inputs` (its noise,
         and whether a sample is taken after it) to the packed state ``flat`` (:meth:`pack`); returns the
-        packed state after it (one select writes it)."""
+        packed state after it, as one concatenation of per-part updates (so that XLA writes it with one
+        loop)."""
         state = self.unpack(flat)
-        noise = inputs[:2 * self.n]
-        raw = jnp.concatenate([acc + noise[:self.n], stroke + noise[self.n:], force]) + self.bias
+        n, delay = self.n, self.sensors.delay
+        noise, take = inputs[:2 * n], inputs[2 * n] > 0
+        raw = jnp.concatenate([acc + noise[:n], stroke + noise[n:], force]) + self.bias
         if self.sensors.anti_alias_order:
             out, filt = _filter_step(self.b, self.a, state.filter, raw)
         else:
             out, filt = raw, state.filter
         sample = quantise(out, self.quanta)
-        held = jnp.concatenate([sample[None, :], state.held[:-1]], axis=0)
-        v_hat = self.alpha * state.integ[0] + self.beta * held[self.sensors.delay, :self.n]
+        newest = [sample] + [state.held[i - 1] for i in range(1, delay + 1)]
+        held = [jnp.where(take, new, old) for new, old in zip(newest, state.held)]
+        read = newest[delay][:n]
+        v_hat = self.alpha * state.integ[0] + self.beta * read
         y_hat = self.alpha * state.integ[1] + self.beta * v_hat
-        sampled = self.pack(SensorState(filt, held, jnp.stack([v_hat, y_hat])))
-        kept = self.pack(SensorState(filt, state.held, state.integ))
-        return jnp.where(inputs[2 * self.n] > 0, sampled, kept)
+        return jnp.concatenate([jnp.ravel(filt)] + held + [jnp.where(take, v_hat, state.integ[0]),
+                                                            jnp.where(take, y_hat, state.integ[1])])
 
 
 def _filter_step(b, a, z, x):

@@ -108,7 +108,8 @@ def _tune(start, train: dict, valid: dict, dt: float, max_steps: int):
                        optimizer=tuning.Optimizer(max_steps=max_steps))
 
 
-def _record(r) -> dict:
+def tuning_record(r) -> dict:
+    """A tuning's gains, status, cost and the training and validation costs before and after (JSON)."""
     g = r.generalisation()
     gains = {k: (np.asarray(v).tolist()) for k, v in r.gains().items()}
     return {"gains": gains, "status": r.status, "evaluations": r.evaluations, "wall_time_s": r.wall_time,
@@ -117,7 +118,9 @@ def _record(r) -> dict:
             "constraints": r.metrics["after"].get("constraints")}
 
 
-def _sets(quick: bool):
+def training_and_validation_sets(quick: bool):
+    """``(train, valid, entries)``: the tuner's training set and held-out set (speeds [m/s], scenarios,
+    tracks) and the evaluated entries of each, ``{"training": [...], "validation": [...]}``."""
     n_components = 64 if quick else 256
     veh, br = vj.paper_bogie(), vj.paper_bridge()
     train = {"speeds": [v / 3.6 for v in (TRAIN_KMH[1:2] if quick else TRAIN_KMH)],
@@ -141,7 +144,7 @@ def write(out: str | Path = "results/control", quick: bool = False) -> list[Path
     steps = 2 if quick else 40
     veh = vj.paper_bogie()
     sensors = vj.Sensors()
-    train, valid, entries = _sets(quick)
+    train, valid, entries = training_and_validation_sets(quick)
     design = lqg.lqg(veh, 300 / 3.6, ACTUATOR, sensors, dt)
     starts = {"Skyhook tuned": vj.Skyhook(2e4, ACTUATOR, sensors=sensors),
               "Skyhook tuned (2nd start)": vj.Skyhook(1e5, ACTUATOR, sensors=sensors),
@@ -167,7 +170,7 @@ def write(out: str | Path = "results/control", quick: bool = False) -> list[Path
                                     for w in ((1000.0,) if quick else LQG_FORCES)],
               "Skyhook, c_sky": [(c, summarise(evaluate(vj.Skyhook(c, ACTUATOR, sensors=sensors), entries["validation"], dt)))
                                  for c in ((2e4,) if quick else SKYHOOK_SWEEP)]}
-    records = {n: _record(r) for n, r in tuned.items()}
+    records = {n: tuning_record(r) for n, r in tuned.items()}
     checks = _checks(rows, records)
     paths = [io.save_figure(_pareto(rows, fronts, "rms_force", "RMS actuator force [N]"), out / "pareto_force.png"),
              io.save_figure(_pareto(rows, fronts, "max_stroke", "peak suspension stroke [m]"), out / "pareto_stroke.png")]
