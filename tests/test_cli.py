@@ -1,6 +1,7 @@
 """The command line: files written, bad input as one line and exit status 2."""
 
 import json
+import pathlib
 import subprocess
 import sys
 
@@ -188,3 +189,18 @@ def test_compilation_cache_location_and_a_second_run_reusing_it(tmp_path):
     a, b = json.loads(first), json.loads(second)
     a.pop("provenance", None), b.pop("provenance", None)
     assert a == b
+
+
+@pytest.mark.parametrize("extra, flag", [
+    (["--speed-kmh", "300"], "--speed-kmh"),       # the parser's default value: still given, still refused
+    (["--speed", "250"], "--speed-kmh"),           # an abbreviation argparse accepts
+    (["--dt=1e-4"], "--dt"),
+    (["--controller", "passive", "--kp", "11989"], "--controller, --kp"),
+])
+def test_an_option_beside_config_is_refused_even_at_its_default(tmp_path, capsys, extra, flag):
+    out = tmp_path / "sim"
+    config = str(pathlib.Path(__file__).resolve().parents[1] / "configs" / "paper_pid.toml")
+    rc = main(["simulate", "--config", config, *extra, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and flag in err and "--config" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()  # refused before anything is created

@@ -4,9 +4,12 @@ import json
 import math
 import os
 import signal
+import struct
 import subprocess
 import sys
+import threading
 import time
+import zipfile
 
 import numpy as np
 import pytest
@@ -173,3 +176,131 @@ def test_a_checkpoint_of_another_problem_is_refused(tmp_path):
     for bridge, run in ((other, KW["run"]), (BRIDGE, vj.Run(dt=4e-4, duration=0.5))):
         with pytest.raises(ValueError, match="different tuning problem"):
             tuning.tune(BOGIE, bridge, PID, checkpoint=tuning.Checkpoint(ckpt, resume=True), **dict(one, run=run))
+
+
+def _damaged(tmp_path, name, edit):
+    """A copy of a real one-iteration checkpoint with ``edit(arrays)`` applied (a dict of its arrays)."""
+    good = tmp_path / "good.npz"
+    if not good.exists():
+        tuning.tune(BOGIE, BRIDGE, PID, checkpoint=tuning.Checkpoint(good), **dict(KW, optimizer=tuning.Optimizer(max_steps=1)))
+    arrays = io.read_npz(good)
+    edit(arrays)
+    path = tmp_path / name
+    io.write_npz(path, **arrays)
+    return path
+
+
+def _set(key, value):
+    return lambda a: a.__setitem__(key, value)
+
+
+def _drop(key):
+    return lambda a: a.pop(key)
+
+
+@pytest.mark.parametrize("name, edit, message", [
+    ("nan_state", lambda a: a.__setitem__("state_0", np.full_like(a["state_0"], np.nan)), "state leaf 0 is not finite"),
+    ("huge_iteration", _set("iteration", np.asarray(10**12)), r"iteration must be a whole number in \[0, 1\]"),
+    ("negative_iteration", _set("iteration", np.asarray(-1)), "iteration must be a whole number"),
+    ("float_iteration", _set("iteration", np.asarray(0.5)), "iteration must be a whole number"),
+    ("missing_state", _drop("state_0"), "'state_0' is missing"),
+    ("missing_history", _drop("hist_cost"), "'hist_cost' is missing"),
+    ("missing_bookkeeping", _drop("loop_best_theta"), "'loop_best_theta' is missing"),
+    ("missing_iteration", _drop("iteration"), "iteration must be a whole number"),
+    ("missing_version", _drop("version"), "not a vbi-jax tuning checkpoint"),
+    ("wrong_shape", lambda a: a.__setitem__("state_0", np.zeros(np.shape(a["state_0"]) + (2,))), "has shape"),
+    ("wrong_kind", lambda a: a.__setitem__("state_0", a["state_0"].astype(str)), "has dtype"),
+    ("short_history", lambda a: a.__setitem__("hist_cost", a["hist_cost"][:1]), "rows, expected 2"),
+    ("nan_best", lambda a: a.__setitem__("loop_best_theta", np.full_like(a["loop_best_theta"], np.nan)),
+     "loop_best_theta must hold finite numbers"),
+])
+def test_a_checkpoint_is_checked_whole_on_resume(tmp_path, name, edit, message):
+    # The right problem's digest is not enough: every array present with its shape and kind, the state
+    # finite, the iteration within [0, max_steps]; one line naming the file, before any iteration runs.
+    path = _damaged(tmp_path, f"{name}.npz", edit)
+    one = dict(KW, optimizer=tuning.Optimizer(max_steps=1))
+    with pytest.raises(ValueError, match=message) as err:
+        tuning.tune(BOGIE, BRIDGE, PID, checkpoint=tuning.Checkpoint(path, resume=True), **one)
+    assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_truncated_or_corrupted_checkpoint_is_reported_as_damaged(tmp_path):
+    path = _damaged(tmp_path, "copy.npz", lambda a: None)
+    raw = path.read_bytes()
+    one = dict(KW, optimizer=tuning.Optimizer(max_steps=1))
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(raw[: len(raw) // 2])
+    member = zipfile.ZipFile(path).getinfo("state_0.npy")
+    name_len, extra_len = struct.unpack("<HH", raw[member.header_offset + 26:member.header_offset + 30])
+    last = member.header_offset + 30 + name_len + extra_len + member.compress_size - 1
+    flipped = bytearray(raw)
+    flipped[last] ^= 0xFF  # the first array's last stored byte: its CRC no longer matches
+    corrupted = tmp_path / "corrupted.npz"
+    corrupted.write_bytes(bytes(flipped))
+    for bad in (truncated, corrupted):
+        with pytest.raises(ValueError, match="damaged|cannot be read") as err:
+            tuning.tune(BOGIE, BRIDGE, PID, checkpoint=tuning.Checkpoint(bad, resume=True), **one)
+        assert str(bad) in str(err.value) and "Traceback" not in str(err.value)
+    # the intact copy still resumes
+    assert tuning.tune(BOGIE, BRIDGE, PID, checkpoint=tuning.Checkpoint(path, resume=True), **one).status
+
+
+def test_ctrl_c_ends_the_command_line_with_status_130_and_one_line(tmp_path):
+    # SIGINT in the middle of a long sweep: exit status 130 (never 0, never a traceback), one line saying so.
+    out = tmp_path / "sweep"
+    proc = subprocess.Popen([sys.executable, "-m", "vbi_app", "sweep", "--from-kmh", "100", "--to-kmh", "400",
+                             "--step-kmh", "0.5", "--dt", "2e-4", "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    seen = []
+    reader = threading.Thread(target=lambda: seen.extend(iter(lambda: proc.stderr.read(1), b"")), daemon=True)
+    reader.start()
+    try:
+        deadline = time.time() + 240
+        while b"sweep [" not in bytes(b"".join(seen)) and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.1)  # until the sweep reports progress: the command is running, its handler set
+        assert proc.poll() is None, "the sweep ended before it could be interrupted"
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=120)
+        reader.join(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    err = b"".join(seen)
+    lines = [line for line in err.decode().replace("\r", "\n").splitlines() if line.strip()]
+    assert proc.returncode == 130, err.decode()[-2000:]
+    assert lines[-1].startswith("vbi-jax: interrupted") and "Traceback" not in err.decode()
+
+
+def test_a_result_set_is_checked_before_the_run_and_written_whole(tmp_path, capsys):
+    # peaks.json is a directory: refused before the run, the previous time_history.csv untouched
+    out = tmp_path / "sim"
+    (out / "peaks.json").mkdir(parents=True)
+    (out / "time_history.csv").write_text("previous run\n")
+    args = ["simulate", "--speed-kmh", "300", "--dt", "4e-4", "--duration", "0.2", "--out"]
+    assert main([*args, str(out)]) == 2
+    assert "peaks.json" in capsys.readouterr().err and (out / "time_history.csv").read_text() == "previous run\n"
+    # an --out below a file: refused, nothing created
+    (tmp_path / "file").write_text("x")
+    assert main([*args, str(tmp_path / "file" / "sim")]) == 2
+    assert "is a file" in capsys.readouterr().err
+    # a sweep that validation refuses (dt past RK4's limit for this vehicle) creates no folder
+    assert main(["sweep", "--from-kmh", "100", "--to-kmh", "120", "--dt", "0.05", "--out", str(tmp_path / "sw")]) == 2
+    assert not (tmp_path / "sw").exists()
+
+
+def test_sigint_while_a_result_set_is_written_arrives_after_its_last_file(tmp_path, monkeypatch):
+    written = []
+    real = io.write_bytes_atomic
+
+    def write_and_interrupt(path, data):
+        out = real(path, data)
+        written.append(path.name)
+        if len(written) == 1:
+            os.kill(os.getpid(), signal.SIGINT)  # held back until the set is whole
+        return out
+    monkeypatch.setattr(io, "write_bytes_atomic", write_and_interrupt)
+    files = {"a.csv": b"1\n", "b.json": b"{}\n", "c.png": b"\x89PNG"}
+    with pytest.raises(KeyboardInterrupt):
+        io.write_set(tmp_path / "set", files)
+        time.sleep(1.0)  # (never reached if the interrupt arrives at once, as it should)
+    assert written == list(files) and all((tmp_path / "set" / n).read_bytes() == d for n, d in files.items())

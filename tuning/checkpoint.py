@@ -9,6 +9,8 @@ refused for any other; it holds numbers and strings only (read with ``allow_pick
 from __future__ import annotations
 
 import os
+import zipfile
+import zlib
 from typing import Any, NamedTuple
 
 import jax
@@ -51,26 +53,71 @@ def save(path, signature: str, iteration: int, state, hist: dict, loop: dict) ->
     io.write_npz(path, version=VERSION, signature=np.asarray(signature), iteration=iteration, **arrays)
 
 
-def load(path, signature: str, template):
-    """``(iteration, state, hist, loop)`` from :func:`save`'s file, the state in the structure of
-    ``template``; ``ValueError`` if it was written for another problem or is not a checkpoint."""
+HISTORY = ("cost", "grad_norm", "theta", "evaluations", "accepted")
+"""The history a checkpoint carries, one row per iteration from the start."""
+BOOKKEEPING = ("best_theta", "best_value", "status", "active", "calm", "rejected", "prev", "backoffs", "compile_time")
+"""The stopping bookkeeping a checkpoint carries (:func:`tuning.loop.run`'s ``loop``)."""
+
+
+def _read(path) -> dict:
+    """Every array of the file, or one ``ValueError`` line naming it: missing, not a zip archive,
+    truncated or CRC-damaged (``np.load`` reads lazily: every member is read here)."""
     try:
-        data = io.read_npz(path)
-    except (OSError, ValueError, EOFError) as exc:
+        return io.read_npz(path)
+    except (zipfile.BadZipFile, zlib.error) as exc:
+        raise ValueError(f"checkpoint {str(path)!r} is damaged (not a complete zip archive: {exc}); "
+                         "remove it or run without resume") from None
+    except (OSError, ValueError, EOFError, KeyError) as exc:
         raise ValueError(f"checkpoint {str(path)!r} cannot be read: {exc}") from None
-    if int(data.get("version", -1)) != VERSION or "signature" not in data:
-        raise ValueError(f"checkpoint {str(path)!r} is not a vbi-jax tuning checkpoint (version {VERSION})")
+
+
+def load(path, signature: str, template, max_steps: int | None = None):
+    """``(iteration, state, hist, loop)`` from :func:`save`'s file, the state in the structure of
+    ``template``; one ``ValueError`` line naming the file if it was written for another problem, is not
+    a checkpoint, is damaged, lacks an array, holds one of the wrong shape or kind, a non-finite optimiser
+    state, or an iteration outside ``[0, max_steps]``."""
+    data = _read(path)
+    where = f"checkpoint {str(path)!r}"
+    version = data.get("version")
+    if version is None or version.shape != () or version.dtype.kind not in "iu" or int(version) != VERSION \
+            or "signature" not in data:
+        raise ValueError(f"{where} is not a vbi-jax tuning checkpoint (version {VERSION})")
     if str(data["signature"]) != signature:
-        raise ValueError(f"checkpoint {str(path)!r} was written for a different tuning problem (settings or start "
+        raise ValueError(f"{where} was written for a different tuning problem (settings or start "
                          "gains differ); remove it or run without resume")
+    iteration = data.get("iteration")
+    upper = "" if max_steps is None else f", {max_steps}"
+    if iteration is None or iteration.shape != () or iteration.dtype.kind not in "iu" or int(iteration) < 0 or (
+            max_steps is not None and int(iteration) > max_steps):
+        raise ValueError(f"{where}: iteration must be a whole number in [0{upper}], got "
+                         f"{None if iteration is None else iteration.tolist()!r}")
+    done = int(iteration)
     leaves, treedef = jax.tree_util.tree_flatten(template)
     restored = []
     for i, leaf in enumerate(leaves):
-        saved = data.get(f"state_{i}")
-        if saved is None or saved.shape != np.shape(leaf):
-            raise ValueError(f"checkpoint {str(path)!r}: optimiser state leaf {i} has shape "
-                             f"{None if saved is None else saved.shape}, expected {np.shape(leaf)}")
+        saved = _array(data, f"state_{i}", where, np.shape(leaf), np.dtype(jnp.result_type(leaf)).kind)
+        if saved.dtype.kind == "f" and not np.all(np.isfinite(saved)):
+            raise ValueError(f"{where}: optimiser state leaf {i} is not finite")
         restored.append(jnp.asarray(saved, dtype=jnp.result_type(leaf)))
-    hist = {k[5:]: list(v) for k, v in data.items() if k.startswith("hist_")}
-    loop = {k[5:]: v for k, v in data.items() if k.startswith("loop_")}
-    return int(data["iteration"]), jax.tree_util.tree_unflatten(treedef, restored), hist, loop
+    hist = {k: list(_array(data, f"hist_{k}", where, None, None, rows=done + 1)) for k in HISTORY}
+    loop = {k: _array(data, f"loop_{k}", where, None, None) for k in BOOKKEEPING}
+    for k in ("best_theta", "best_value"):
+        if loop[k].dtype.kind != "f" or not np.all(np.isfinite(loop[k])):
+            raise ValueError(f"{where}: loop_{k} must hold finite numbers")
+    return done, jax.tree_util.tree_unflatten(treedef, restored), hist, loop
+
+
+def _array(data: dict, key: str, where: str, shape, kind, rows: int | None = None) -> np.ndarray:
+    """``data[key]``, checked: present, of ``shape`` (``None``: any) and dtype kind ``kind`` (a numpy
+    kind letter, signed and unsigned integers alike; ``None``: any), with ``rows`` leading rows."""
+    saved = data.get(key)
+    if saved is None:
+        raise ValueError(f"{where}: the array {key!r} is missing")
+    if shape is not None and saved.shape != tuple(shape):
+        raise ValueError(f"{where}: {key} has shape {saved.shape}, expected {tuple(shape)}")
+    if kind is not None and not (saved.dtype.kind == kind or {kind, saved.dtype.kind} <= {"i", "u"}):
+        raise ValueError(f"{where}: {key} has dtype {saved.dtype}, expected kind {kind!r}")
+    if rows is not None and (saved.ndim == 0 or saved.shape[0] != rows):
+        raise ValueError(f"{where}: {key} has {saved.shape[0] if saved.ndim else 0} rows, expected {rows} "
+                         "(one per iteration from the start)")
+    return saved

@@ -131,7 +131,7 @@ def run(theta0, data: problem.Data, structure: problem.Structure, method: Method
     d = _driver(data, structure, method, batched, theta0.shape[0] if batched else 1)
     if checkpoint is not None and checkpoint.resume and checkpoint.exists():
         template = strong(jax.vmap(lambda th: init_state(method, th))(theta0) if batched else init_state(method, theta0))
-        done, state, hist, loop = ckpt.load(checkpoint.path, signature, template)
+        done, state, hist, loop = ckpt.load(checkpoint.path, signature, template, stopping.max_steps)
         return _iterate(d, state, stopping, callback, start, hist, loop, done, checkpoint, signature)
     state, evaluations, backoffs, compile_time = _start(d, theta0, batched, max_backoff, start)
     hist = {"cost": [costs(d.col(state.value))], "grad_norm": [np.linalg.norm(d.col(state.grad), axis=-1)],

@@ -23,6 +23,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numpy as np
+
 from vbi_jax.metrics import METRICS, SUMMARY, pooled
 
 TERMS = SUMMARY
@@ -81,11 +83,16 @@ def weighted(weights: dict[str, float], **options) -> Objective:
     for name, w in weights.items():
         if name not in TERMS:
             raise ValueError(f"objective term {name!r} is unknown; choose from {', '.join(TERMS)}")
-        if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w < 0:
-            raise ValueError(f"objective weight of {name!r} must be a finite number >= 0, got {w!r}")
+        if isinstance(w, (bool, np.bool_)) or not isinstance(w, (int, float, np.integer, np.floating)):
+            raise ValueError(f"objective weight of {name!r} must be a number (int or float), got {w!r}")
+        if not (math.isfinite(float(w)) and float(w) >= 0):
+            raise ValueError(f"objective weight of {name!r} must be finite and >= 0, got {float(w)!r}")
         terms.append((name, float(w)))
     if not any(w > 0 for _, w in terms):
         raise ValueError("objective needs at least one term with a weight > 0")
+    if not math.isfinite(sum(w for _, w in terms)):
+        raise ValueError(f"objective weights must sum to a finite number, got {dict(terms)} (scale them down: only "
+                         "their ratios matter to the optimum)")
     return _checked(Objective(tuple(terms), **options))
 
 

@@ -12,7 +12,9 @@ Commands (what each does: :mod:`vbi_app.commands`):
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import signal
 import sys
 from typing import Sequence
 
@@ -199,7 +201,20 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for add in (_simulate_parser, _sweep_parser, _tune_parser, _bench_parser, _reproduce_parser):
         add(sub)
+    parser.commands = sub.choices  # each command's parser, by name
     return parser
+
+
+_UNSET = object()
+
+
+def given_options(argv: Sequence[str] | None, command: str, dests: Sequence[str]) -> list[str]:
+    """The options among ``dests`` that ``argv`` gives to ``command`` (as flags), whatever their values:
+    parsed again with every default replaced by a marker (a value equal to the default is still given)."""
+    parser = build_parser()
+    parser.commands[command].set_defaults(**dict.fromkeys(dests, _UNSET))
+    seen = parser.parse_args(argv)
+    return [f"--{k.replace('_', '-')}" for k in dests if getattr(seen, k) is not _UNSET]
 
 
 CACHE_ENV = "VBI_JAX_CACHE"
@@ -225,17 +240,49 @@ def main(argv: Sequence[str] | None = None) -> int:
         # (a cold `vbi-jax tune` at 300 km/h: 13 s, then 6 s here).
         jax.config.update("jax_compilation_cache_dir", cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    with _interrupts() as interrupted:
+        try:
+            if args.command == "simulate" and args.config:
+                given = given_options(argv, "simulate", CONFIG_REPLACES)
+                if given:
+                    raise ValueError(f"--config sets the vehicle, bridge, controller and run options; also given: "
+                                     f"{', '.join(given)} (put them in the file)")
+            rc = commands.COMMANDS[args.command](args)
+        except ValueError as exc:
+            print(f"vbi-jax: error: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            interrupted.append(True)
+        if interrupted:  # also when something on the way caught the KeyboardInterrupt: never exit 0 after Ctrl-C
+            print("vbi-jax: interrupted; every file written so far is whole, the set of results may not be",
+                  file=sys.stderr)
+            return INTERRUPTED
+        return rc
+
+
+INTERRUPTED = 130
+"""The exit status after SIGINT (128 + 2, the shells' convention)."""
+
+
+@contextlib.contextmanager
+def _interrupts():
+    """Record every SIGINT while the command runs (then raise KeyboardInterrupt as Python does), so that
+    :func:`main` exits with :data:`INTERRUPTED` even if the exception was swallowed on the way."""
+    seen: list[bool] = []
+
+    def on_sigint(signum, frame):
+        seen.append(True)
+        raise KeyboardInterrupt
+
     try:
-        if args.command == "simulate" and args.config:
-            defaults = build_parser().parse_args(["simulate"])
-            given = [f"--{k.replace('_', '-')}" for k in CONFIG_REPLACES if getattr(args, k) != getattr(defaults, k)]
-            if given:
-                raise ValueError(f"--config sets the vehicle, bridge, controller and run options; also given: "
-                                 f"{', '.join(given)} (put them in the file)")
-        return commands.COMMANDS[args.command](args)
-    except ValueError as exc:
-        print(f"vbi-jax: error: {exc}", file=sys.stderr)
-        return 2
+        previous = signal.signal(signal.SIGINT, on_sigint)
+    except ValueError:  # not the main thread: leave the handler alone
+        previous = None
+    try:
+        yield seen
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
 
 
 if __name__ == "__main__":

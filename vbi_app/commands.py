@@ -73,6 +73,13 @@ def run_from_args(args, **extra) -> vj.Run:
                          .replace("Run.duration", "--duration").replace("Run.approach", "--approach")) from None
 
 
+MAX_SWEEP_SPEEDS = 100_000
+"""The most speeds ``vbi-jax sweep`` runs (a step of 0.005 km/h over 0–500 km/h)."""
+SIMULATE_FILES = ("time_history.csv", "peaks.json", "response.png")
+SWEEP_FILES = ("sweep.csv", "sweep.json", "sweep.png")
+"""What ``simulate`` and ``sweep`` write: each a set, written whole or not at all (:func:`vbi_jax.io.write_set`)."""
+
+
 def simulate(args) -> int:
     """``vbi-jax simulate``: one crossing into time_history.csv, peaks.json and response.png."""
     if args.config:
@@ -91,7 +98,7 @@ def simulate(args) -> int:
         source = dict(vehicle=args.vehicle, bridge=bridge_name, controller=args.controller, track=args.track,
                       seed=args.seed)
     crossing = vj.plan(vehicle, bridge, controller, speed=speed, run=run, track=track)  # every check, no compile
-    out = io.ensure_dir(args.out)
+    out = io.check_outputs(args.out, SIMULATE_FILES)
     traj = vj.simulate(vehicle, bridge, controller, speed=speed, run=run, track=crossing.track)
     window = None if run.window == "record" else vj.window_interval(run.window, vehicle, bridge, speed, run.approach)
     peaks = vj.summary(traj, window)
@@ -105,11 +112,11 @@ def simulate(args) -> int:
     cols = np.column_stack([np.asarray(a) for a in (traj.t, traj.body_disp, traj.body_pitch, traj.body_acc,
                                                      traj.midspan)]
                            + [np.asarray(traj.wheel_disp), np.asarray(traj.contact_force), np.asarray(traj.force)])
-    io.write_csv(out / "time_history.csv", header, cols.tolist())
-    io.write_json(out / "peaks.json", {"peaks": peaks, "provenance": io.provenance(**params)})
     fig = plots.time_figure({args.controller: traj},
                             title=f"{args.vehicle} on {bridge_name} bridge at {speed / KMH:g} km/h")
-    io.save_figure(fig, out / "response.png")
+    io.write_set(out, dict(zip(SIMULATE_FILES, (
+        io.csv_bytes(header, cols.tolist()), io.json_bytes({"peaks": peaks, "provenance": io.provenance(**params)}),
+        io.figure_bytes(fig)))))
     print(f"max body displacement {peaks['max_body_disp'] * 1e3:.3f} mm at {peaks['t_max_body_disp']:.3f} s; "
           f"max body acceleration {peaks['max_body_acc']:.4f} m/s² at {peaks['t_max_body_acc']:.3f} s; "
           f"max midspan deflection {peaks['max_midspan'] * 1e3:.3f} mm at {peaks['t_max_midspan']:.3f} s")
@@ -133,9 +140,13 @@ def sweep(args) -> int:
         check_positive(name, getattr(args, name[2:].replace("-", "_")))
     if args.to_kmh < args.from_kmh:
         raise ValueError(f"--to-kmh must be >= --from-kmh = {args.from_kmh:g}, got {args.to_kmh:g}")
+    count = math.floor((args.to_kmh - args.from_kmh) / args.step_kmh) + 1
+    if count > MAX_SWEEP_SPEEDS:
+        raise ValueError(f"--step-kmh {args.step_kmh:g} gives {count:.3g} speeds from {args.from_kmh:g} to "
+                         f"{args.to_kmh:g} km/h, over {MAX_SWEEP_SPEEDS}: use a larger step")
     kmh = np.arange(args.from_kmh, args.to_kmh + 1e-9 * args.to_kmh, args.step_kmh)
     run = run_from_args(args)
-    out = io.ensure_dir(args.out)
+    out = io.check_outputs(args.out, SWEEP_FILES)
     res = vj.sweep(vehicle, bridge, controller, kmh * KMH, run=run, groups=args.groups, batch_size=args.batch_size)
     m = vehicle.n_actuators
     header = (["speed_kmh", "speed_m_s", "n_steps"] + [f"{n}_{u}" for n, u in SWEEP_COLUMNS]
@@ -148,13 +159,13 @@ def sweep(args) -> int:
                               res.rms_body_acc_wb, res.sperling_wz, res.rms_window, res.max_deck_acc,
                               np.max(res.max_car_acc, axis=1), np.max(res.rms_car_acc_wk, axis=1)])
     status = [vj.STATUS[int(c)] for c in res.status]
-    io.write_csv(out / "sweep.csv", header, [[*r[:2], int(r[2]), *r[3:], st] for r, st in zip(rows.tolist(), status)])
+    table = io.csv_bytes(header, [[*r[:2], int(r[2]), *r[3:], st] for r, st in zip(rows.tolist(), status)])
     i, j, k = (int(np.argmax(a)) for a in (res.max_body_disp, res.max_midspan, res.max_deck_acc))
     peaks = dict(max_body_disp=float(res.max_body_disp[i]), at_kmh=float(kmh[i]),
                  max_midspan=float(res.max_midspan[j]), midspan_at_kmh=float(kmh[j]),
                  max_deck_acc=float(res.max_deck_acc[k]), deck_acc_at_kmh=float(kmh[k]))
     failures = res.failures()
-    io.write_json(out / "sweep.json", {"peaks": peaks, "failures": failures, "provenance": io.provenance(
+    record = io.json_bytes({"peaks": peaks, "failures": failures, "provenance": io.provenance(
         vehicle=args.vehicle, bridge=bridge_name, controller=args.controller, from_kmh=args.from_kmh,
         to_kmh=args.to_kmh, step_kmh=args.step_kmh, n_modes=run.n_modes, dt=run.dt)})
     # the axle pattern's period: a train's vehicle length, else the vehicle's axle spread
@@ -163,7 +174,7 @@ def sweep(args) -> int:
     cs = vj.critical_speeds(bridge, period or 1.0, n_modes=5)
     fig = plots.speed_figure({args.controller: res}, title=f"{args.vehicle} on {bridge_name} bridge",
                              paper_kmh=np.asarray(cs.paper) * 3.6)
-    io.save_figure(fig, out / "sweep.png")
+    io.write_set(out, dict(zip(SWEEP_FILES, (table, record, io.figure_bytes(fig)))))
     print(f"{len(kmh)} speeds: max body displacement {peaks['max_body_disp'] * 1e3:.3f} mm at {peaks['at_kmh']:g} "
           f"km/h; max midspan {peaks['max_midspan'] * 1e3:.3f} mm at {peaks['midspan_at_kmh']:g} km/h")
     print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.json'}, {out / 'sweep.png'}")

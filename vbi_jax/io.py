@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import os
 import platform
+import signal
 import subprocess
 import sys
 import tempfile
+import threading
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
@@ -51,13 +54,83 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
     return path
 
 
+def check_outputs(folder: str | os.PathLike, names: Sequence[str]) -> Path:
+    """Refuse, before any work and without creating anything, a result set that could not be written:
+    ``folder`` (existing or to be made) must lie under a writable directory with no file in its way, and
+    none of its ``names`` may be a directory.  Returns ``folder`` as a Path."""
+    p = Path(folder)
+    for ancestor in (p, *p.parents):
+        if ancestor.exists():
+            if not ancestor.is_dir():
+                raise ValueError(f"output directory {str(p)!r} cannot be created: {str(ancestor)!r} is a file")
+            if not os.access(ancestor, os.W_OK | os.X_OK):
+                raise ValueError(f"output directory {str(p)!r} is not writable ({str(ancestor)!r})")
+            break
+    for name in names:
+        if (p / name).is_dir():
+            raise ValueError(f"output file {str(p / name)!r} is a directory; remove it or choose another --out")
+    return p
+
+
+def write_set(folder: str | os.PathLike, files: dict[str, bytes]) -> list[Path]:
+    """A result set: every file of ``files`` (name → contents) into ``folder`` (made if need be), each
+    atomically, with SIGINT held back until the last one is in place — so an interrupted run leaves the
+    previous set or the new one, never a mix of both (the interrupt is delivered right after)."""
+    out = ensure_dir(check_outputs(folder, list(files)))
+    with _sigint_held():
+        return [write_bytes_atomic(out / name, data) for name, data in files.items()]
+
+
+@contextlib.contextmanager
+def _sigint_held():
+    """SIGINT deferred for the duration: recorded by a temporary handler, then handed to the previous one
+    on exit (a signal mask would not do: the kernel delivers a process's signal to any thread that does
+    not block it, and jax runs threads of its own).  Outside the main thread, where Python cannot set
+    handlers, a no-op."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: pending.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if pending and callable(previous):
+            previous(signal.SIGINT, None)
+        elif pending and previous == signal.SIG_DFL:
+            raise KeyboardInterrupt
+
+
+def csv_bytes(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> bytes:
+    """A CSV file's contents (floats written exactly, by ``repr``)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    for row in rows:
+        w.writerow([_fmt(x) for x in row])
+    return buf.getvalue().encode("utf-8")
+
+
+def json_bytes(obj: Any) -> bytes:
+    """Strict JSON's contents (see :func:`write_json`)."""
+    return (json.dumps(plain(obj), indent=2, allow_nan=False) + "\n").encode("utf-8")
+
+
+def figure_bytes(fig, fmt: str = "png", dpi: int = 150) -> bytes:
+    """A matplotlib figure rendered as ``fmt``."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format=fmt, dpi=dpi, bbox_inches="tight")
+    return buf.getvalue()
+
+
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     return write_bytes_atomic(path, text.encode("utf-8"))
 
 
 def write_json(path: str | os.PathLike, obj: Any) -> Path:
     """Strict JSON (non-finite numbers, e.g. of a diverged run, become ``null``), written atomically."""
-    return write_text_atomic(path, json.dumps(plain(obj), indent=2, allow_nan=False) + "\n")
+    return write_bytes_atomic(path, json_bytes(obj))
 
 
 def plain(x: Any) -> Any:
@@ -92,18 +165,11 @@ def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
 
 
 def write_csv(path: str | os.PathLike, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(header)
-    for row in rows:
-        w.writerow([_fmt(x) for x in row])
-    return write_text_atomic(path, buf.getvalue())
+    return write_bytes_atomic(path, csv_bytes(header, rows))
 
 
 def save_figure(fig, path: str | os.PathLike, dpi: int = 150) -> Path:
-    buf = io.BytesIO()
-    fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", dpi=dpi, bbox_inches="tight")
-    return write_bytes_atomic(path, buf.getvalue())
+    return write_bytes_atomic(path, figure_bytes(fig, Path(path).suffix.lstrip(".") or "png", dpi))
 
 
 def _fmt(x: Any) -> Any:

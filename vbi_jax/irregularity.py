@@ -299,6 +299,8 @@ def read_csv(path: str | Path, **kwargs) -> Profile:
     rows = []
     with open(path, newline="") as fh:
         for row in csv.reader(fh):
+            if not any(cell.strip() for cell in row):
+                continue  # a blank line (a trailing newline, a spacer)
             try:
                 rows.append((float(row[0]), float(row[1])))
             except (ValueError, IndexError):

@@ -155,10 +155,12 @@ def stability_frequency(vehicle, bridge: Bridge, n_modes: int, bump_stop=None) -
     in contact on every actuator), beam damping (concrete parameters; it runs before, and outside, any
     trace)."""
     L, EI, mu = float(bridge.L), float(bridge.E) * float(bridge.I), float(bridge.mu)
-    omega_n = (n_modes * np.pi / L) ** 2 * np.sqrt(EI / mu)
-    line = (0.0, 0.0) if bump_stop is None else (float(bump_stop.stiffness), float(bump_stop.damping))
-    rates = [omega_n, float(bridge.c) / mu + 2 * float(bridge.zeta) * omega_n, assembly.fastest_rate(vehicle, *line)]
-    return max(rates)
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is reported by name (check_model)
+        omega_n = (n_modes * np.pi / L) ** 2 * np.sqrt(EI / mu)
+        line = (0.0, 0.0) if bump_stop is None else (float(bump_stop.stiffness), float(bump_stop.damping))
+        rates = [omega_n, float(bridge.c) / mu + 2 * float(bridge.zeta) * omega_n,
+                 assembly.fastest_rate(vehicle, *line)]
+    return math.inf if any(math.isnan(r) for r in rates) else max(rates)
 
 
 def control_every(period, dt) -> int:
@@ -224,6 +226,10 @@ def check_model(vehicle, bridge: Bridge, controller, dt, n_modes: int) -> int:
         # Under an outer jax.jit the parameters are tracers and this check is skipped; it ran (or runs)
         # on the concrete values wherever simulate is called outside a transformation.
         w_max = stability_frequency(vehicle, bridge, n_modes, stop)
+        if not math.isfinite(w_max):
+            raise ValueError(f"the model's fastest rate overflows (ω_max = {w_max}: bridge E·I/mu = "
+                             f"{float(bridge.E) * float(bridge.I) / float(bridge.mu):.3g} m⁴/s², or a vehicle "
+                             "stiffness or damping, is beyond floating point); check the parameters' units")
         if w_max * float(dt) > RK4_STABILITY_LIMIT:
             raise ValueError(f"dt = {float(dt):g} s is above the RK4 stability limit {RK4_STABILITY_LIMIT}/ω_max = "
                              f"{RK4_STABILITY_LIMIT / w_max:.3g} s for this model (ω_max = {w_max:.4g} rad/s, "

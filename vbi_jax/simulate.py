@@ -12,10 +12,24 @@ from .pytree import replace
 from .reduce import History
 from .rollout import Executor, cast_floats, rollout
 from .trajectory import Trajectory, raise_if_failed
+from .validate import check_positive
+
+
+HISTORY_BUDGET = 8e9
+"""[bytes] the largest time history :func:`simulate` keeps by default (its ``max_bytes``)."""
+
+
+def history_bytes(crossing) -> float:
+    """An upper bound [bytes] on the time history of ``crossing`` kept by :class:`~vbi_jax.History`: per
+    sample, 8 bytes × (8 per body DOF, axle and actuator, 4 per mode, 16); within 1.4× of the actual for
+    the bogie and the 32-axle train."""
+    v = crossing.vehicle
+    per_sample = 8 * (v.n_dofs + v.n_axles + v.n_actuators) + 4 * crossing.n_modes + 16
+    return 8.0 * per_sample * crossing.n_steps
 
 
 def simulate(vehicle, bridge, controller=None, *, speed, run: Run = Run(), track=None, initial_body=None,
-             dtype: Any = None, check: bool = False) -> Trajectory:
+             dtype: Any = None, check: bool = False, max_bytes: float = HISTORY_BUDGET) -> Trajectory:
     """Run one crossing at constant ``speed`` [m/s] and return its :class:`~vbi_jax.Trajectory`.
 
     Args:
@@ -36,6 +50,8 @@ def simulate(vehicle, bridge, controller=None, *, speed, run: Run = Run(), track
       dtype: cast every parameter to this floating dtype (e.g. ``jnp.float32``).
       check: raise :class:`~vbi_jax.DivergedError` (with the step and time) if the run goes non-finite
         or leaves physical bounds; either way the trajectory's ``status`` and ``failed_step`` say so.
+      max_bytes: refuse (before compiling) a run whose time history would need more memory than this
+        [bytes] (:func:`history_bytes`; default :data:`HISTORY_BUDGET`).
 
     Returns:
       A :class:`~vbi_jax.Trajectory`.  Differentiable w.r.t. every numeric leaf of ``vehicle``,
@@ -47,6 +63,13 @@ def simulate(vehicle, bridge, controller=None, *, speed, run: Run = Run(), track
     """
     controller = ctl.Passive() if controller is None else controller
     crossing = plan(vehicle, bridge, controller, speed=speed, run=run, track=track, initial_body=initial_body)
+    check_positive("max_bytes", max_bytes)
+    need = history_bytes(crossing)
+    if need > max_bytes:
+        raise ValueError(f"the time history of {crossing.n_steps} steps needs about {need / 1e9:.3g} GB, over "
+                         f"max_bytes = {max_bytes / 1e9:.3g} GB: shorten Run.duration, raise Run.dt, pass a larger "
+                         "max_bytes, or keep only windowed metrics (vj.rollout(vj.plan(...), vj.Metrics(...)) or "
+                         "vj.sweep: memory independent of the steps)")
     if dtype is not None:
         parts = ("vehicle", "bridge", "controller", "speed", "dt", "initial_body", "track")
         cast = cast_floats(tuple(getattr(crossing, p) for p in parts), jnp.dtype(dtype))

@@ -19,12 +19,22 @@ def is_concrete(value: Any) -> bool:
     return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(value))
 
 
+REAL_KINDS = "iuf"
+"""numpy dtype kinds a real parameter may have: integers and floats — not bools, complex numbers,
+strings or objects, which ``float()`` would silently convert (``True`` → 1.0, ``1+2j`` → 1.0 with a
+warning, ``"80"`` → 80.0) while the original went on into the computation."""
+
+
 def _as_array(name: str, value: Any) -> np.ndarray:
+    """``value`` as a float array, refusing any value that is not real numbers as it stands."""
     try:
-        arr = np.asarray(value, dtype=float)
+        kind = np.asarray(value).dtype.kind
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be a real number or array of numbers, got {value!r}") from exc
-    return arr
+    if kind not in REAL_KINDS or isinstance(value, type):
+        what = {"b": "a bool", "c": "a complex number", "U": "a string", "S": "bytes"}.get(kind, type(value).__name__)
+        raise ValueError(f"{name} must be a real number or array of numbers (int or float), got {what}: {value!r}")
+    return np.asarray(value, dtype=float)
 
 
 def _fmt(arr: np.ndarray) -> str:
