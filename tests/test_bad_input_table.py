@@ -229,3 +229,12 @@ if __name__ == "__main__":  # print the table of inputs and messages (for the no
             except SystemExit:
                 pass
         print(f"| {label} `{' '.join(argv)}` | {err.getvalue().strip().splitlines()[-1]} |")
+    # the hostile inputs of issue 19's fuzz classes (tests/test_hostile_inputs.py)
+    import sys
+    sys.path.insert(0, str(pathlib.Path(__file__).parent))
+    from test_hostile_inputs import HOSTILE
+    for label, build, _, _ in HOSTILE:
+        try:
+            build()
+        except ValueError as exc:
+            print(f"| {label} | {exc} |")

@@ -107,3 +107,23 @@ def test_a_profile_file_with_blank_lines_reads(tmp_path):
     path.write_text("x_m,r_m\n" + "".join(f"{float(a)!r},{1e-3 * float(np.sin(a))!r}\n" for a in x) + "\n\n")
     profile = vj.irregularity.read_csv(path)
     assert np.isfinite(np.asarray(vj.irregularity.rail_profile(profile, jnp.asarray(x)))).all()
+
+
+def test_under_resolved_crossings_are_refused_not_reported_ok():
+    import tuning
+
+    # speed = 1e6 m/s crossed the span in less than one step and reported status ok
+    with pytest.raises(ValueError, match=r"crosses the 60 m span in 0\.6 steps, fewer than 50"):
+        vj.plan(BOGIE, BRIDGE, speed=1e6)
+    # a 2 cm rail wavelength at 300 km/h and dt = 1e-4 s passes in 2.4 steps: aliased, refused everywhere
+    short = vj.irregularity.sine(1e-4, 0.02)
+    v = 300 / 3.6
+    with pytest.raises(ValueError, match=r"shortest wavelength 0\.02 m passes in 2\.4 steps"):
+        vj.plan(BOGIE, BRIDGE, speed=v, track=short)
+    with pytest.raises(ValueError, match="shortest wavelength"):
+        vj.sweep(BOGIE, BRIDGE, vj.paper_pid(), [v / 2, v], track=short, progress=False)
+    with pytest.raises(ValueError, match="shortest wavelength"):
+        tuning.tune(BOGIE, BRIDGE, vj.paper_pid(vj.Actuator(force_limit=1e3)), speeds=v, tracks=[short])
+    # resolved: a smaller dt, or the same profile at walking pace
+    vj.plan(BOGIE, BRIDGE, speed=v, track=short, run=vj.Run(dt=2e-5))
+    vj.plan(BOGIE, BRIDGE, speed=10.0, track=short, run=vj.Run(dt=2e-4))

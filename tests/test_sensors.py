@@ -21,7 +21,7 @@ QUIET = vj.Channel()  # no noise, bias or quantisation
 
 
 def test_noise_has_the_stated_spectral_density():
-    # 2¹⁷ steps in four chunks of the loop (fold_in per chunk) of 100 µg/√Hz and 5 µm/√Hz: Welch's one-sided
+    # 2¹⁷ steps in four chunks of the loop (fold_in per block of 1024 steps) of 100 µg/√Hz and 5 µm/√Hz: Welch's one-sided
     # PSD (256 segments of 1024) averaged over 10 Hz – 4 kHz has a relative standard error ≈ 1/√(256·400)
     # ≈ 0.3 %, so the mean must be S² within 3 % and no band of 500 Hz may stray by more than 15 %.
     sensors = vj.Sensors(seed=7)
@@ -40,6 +40,22 @@ def test_noise_has_the_stated_spectral_density():
     assert abs(np.corrcoef(noise[:, 0], noise[:, 1])[0, 1]) < 0.02
     np.testing.assert_array_equal(noise[:100], np.asarray(chain(sensors, 2, DT).inputs(0, 100, jnp.float64))[:, :4])
     assert not np.allclose(noise[:100], np.asarray(chain(sensors.replace(seed=8), 2, DT).inputs(0, 100, jnp.float64))[:, :4])
+
+
+def test_a_seed_is_one_realisation_whatever_the_loop_layout(track):
+    # The noise of step k depends on the seed and k only: chunks of any length tile the same sequence, and a
+    # rollout laid out in other chunks (as sweeps, the tuner and simulate each choose) sees the same noise.
+    c = chain(vj.Sensors(seed=3), 2, DT)
+    whole = np.asarray(c.inputs(0, 3000, jnp.float64))
+    for length in (1, 7, 1000, 1024, 1500):
+        tiled = np.concatenate([np.asarray(c.inputs(i, length, jnp.float64)) for i in range(-(-3000 // length))])
+        np.testing.assert_array_equal(tiled[:3000], whole)
+    pid = vj.PID(*vj.controllers.PAPER_PID_GAINS, vj.Actuator(force_limit=5e3, tau=3e-3), vj.Sensors(seed=3))
+    crossing = vj.plan(vj.paper_bogie(), vj.paper_bridge(), pid, speed=80.0, run=vj.Run(dt=2e-4, duration=0.6),
+                       track=track)
+    ref = vj.rollout(crossing, vj.History()).body_acc
+    for executor in (vj.Executor(chunk=700), vj.Executor(block=1, chunk=1100)):
+        np.testing.assert_allclose(vj.rollout(crossing, vj.History(), executor).body_acc, ref, rtol=1e-12, atol=1e-15)
 
 
 @pytest.mark.parametrize("order", [1, 2])

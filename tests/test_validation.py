@@ -104,7 +104,7 @@ def test_more_bad_shapes_and_windows():
         vj.Run(window=(1.0, 0.5))
     with pytest.raises(ValueError, match="Run.window"):
         vj.Run(window=np.array([0.0, np.nan]))
-    with pytest.raises(ValueError, match="Run.dt must be a number"):
+    with pytest.raises(ValueError, match="Run.dt must be a real number"):
         vj.Run(dt="1e-4")
 
 

@@ -25,8 +25,8 @@ import jax
 import jax.numpy as jnp
 
 import vbi_jax as vj
-from vbi_jax.plan import (check_model, check_track, check_window_samples, default_duration, steps_for, tabulate_all,
-                          travelled_range, window_interval)
+from vbi_jax.plan import (check_model, check_span_steps, check_track, check_track_resolution, check_window_samples,
+                          default_duration, steps_for, tabulate_all, travelled_range, window_interval)
 from vbi_jax.rollout import Crossing, Executor, rollout
 from vbi_jax.sweep import group_by_length
 
@@ -110,6 +110,7 @@ def make_entries(scenarios, controller, speeds, run: vj.Run, tracks=None, seeds=
     for index, (vehicle, bridge) in enumerate(scenarios):
         every = check_model(vehicle, bridge, controller, run.dt, run.n_modes)
         for speed in speeds:
+            check_span_steps(bridge, speed, run.dt)
             t0, t1 = window_interval(run.window, vehicle, bridge, speed, run.approach)
             run_for = run.duration
             if run_for is None:
@@ -125,6 +126,7 @@ def make_entries(scenarios, controller, speeds, run: vj.Run, tracks=None, seeds=
     if tracks:
         for t in tracks:
             check_track(t)
+            check_track_resolution(t, max(speeds), run.dt)
         ranges = [travelled_range(e.vehicle, e.speed, e.n_steps, run.dt, run.approach) for e in entries]
         tables = tabulate_all(tracks, min(r[0] for r in ranges), max(r[1] for r in ranges))
         entries = [e._replace(track=tables[e.track_index]) for e in entries]

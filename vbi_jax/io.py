@@ -95,10 +95,10 @@ def _sigint_held():
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)  # None: not set from Python
         if pending and callable(previous):
             previous(signal.SIGINT, None)
-        elif pending and previous == signal.SIG_DFL:
+        elif pending and previous != signal.SIG_IGN:
             raise KeyboardInterrupt
 
 

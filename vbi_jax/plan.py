@@ -265,6 +265,53 @@ def check_initial_body(initial_body, vehicle) -> tuple:
     return tuple(initial_body)
 
 
+MIN_STEPS_ON_SPAN = 50
+"""An axle crosses the span in at least this many steps: fewer, and the load moves by more than 2 % of the
+span per step, so the record says little about the crossing (``speed=1e6`` crossed in under one step)."""
+MIN_STEPS_PER_WAVELENGTH = 8
+"""The rail's shortest wavelength passes an axle in at least this many steps: at 8 steps per period
+RK4 keeps an oscillation's amplitude to ~1 % and its phase to ~0.02 rad per period; fewer, and the
+wheel's input is aliased (a 2 cm wavelength at 300 km/h and dt = 1e-4 s: 2.4 steps)."""
+
+
+def check_span_steps(bridge: Bridge, speed, dt) -> None:
+    """Refuse a crossing whose axles pass the span in fewer than :data:`MIN_STEPS_ON_SPAN` steps
+    (``speed`` [m/s] one or many; checked where concrete)."""
+    if not is_concrete((bridge.L, speed, dt)):
+        return
+    v, L = float(np.max(np.asarray(speed))), float(bridge.L)
+    steps = L / (v * float(dt))
+    if steps < MIN_STEPS_ON_SPAN:
+        raise ValueError(f"at {v:g} m/s and dt = {float(dt):g} s an axle crosses the {L:g} m span in {steps:.3g} "
+                         f"steps, fewer than {MIN_STEPS_ON_SPAN}: use dt <= {L / (MIN_STEPS_ON_SPAN * v):.3g} s "
+                         "or a lower speed")
+
+
+def shortest_wavelength(track) -> float | None:
+    """The shortest wavelength [m] among a :class:`~vbi_jax.irregularity.Profile`'s cosines of nonzero
+    amplitude (every entry of a batch); ``None`` for no track, a traced one, or a ``TabulatedProfile``
+    (a table of heights: what it resolves is its maker's choice)."""
+    if not isinstance(track, Profile) or not is_concrete((track.wavenumber, track.amplitude)):
+        return None
+    k = np.abs(np.asarray(track.wavenumber, float))[np.asarray(track.amplitude, float) != 0]
+    return None if k.size == 0 or not np.max(k) > 0 else float(2 * np.pi / np.max(k))
+
+
+def check_track_resolution(track, speed, dt) -> None:
+    """Refuse a rail profile whose shortest wavelength passes in fewer than
+    :data:`MIN_STEPS_PER_WAVELENGTH` steps at the fastest of ``speed`` [m/s] (concrete values)."""
+    shortest = shortest_wavelength(track)
+    if shortest is None or not is_concrete((speed, dt)):
+        return
+    v = float(np.max(np.asarray(speed)))
+    steps = shortest / (v * float(dt))
+    if steps < MIN_STEPS_PER_WAVELENGTH:
+        raise ValueError(f"track: its shortest wavelength {shortest:.3g} m passes in {steps:.3g} steps at {v:g} m/s "
+                         f"and dt = {float(dt):g} s, fewer than {MIN_STEPS_PER_WAVELENGTH}: use dt <= "
+                         f"{shortest / (MIN_STEPS_PER_WAVELENGTH * v):.3g} s, or drop the short wavelengths "
+                         "(irregularity.sample(band=...), from_samples(max_wavenumber=...))")
+
+
 def check_track(track, batched: bool = False) -> None:
     """``track`` must be None, a :class:`~vbi_jax.irregularity.Profile` of three equal-length 1-D
     arrays or a ``TabulatedProfile`` of shape (N, 4), with finite values (checked where concrete);
@@ -363,6 +410,9 @@ def plan(vehicle, bridge: Bridge, controller=None, *, speed, run: Run = Run(), t
         raise ValueError(f"run must be a vbi_jax.Run, got {type(run).__name__}")
     every = check_model(vehicle, bridge, controller, run.dt, run.n_modes)
     check_positive("speed", speed)
+    check_span_steps(bridge, speed, run.dt)
+    check_track(track)
+    check_track_resolution(track, speed, run.dt)
     concrete = is_concrete((speed, bridge.L, vehicle_geometry(vehicle)))
     duration = run.duration
     if duration is None:

@@ -245,7 +245,8 @@ def time_loop(c: Crossing, system, executor: Executor) -> Loop:
             sstate = chain.step(sstate, acc, actuator_extension(system, kin)[0], f0, noise)
         # Record only the state, the force and the raw demand (one small write per step); everything
         # derived from them is evaluated after the chunk, vectorised (trajectory.from_records).
-        return (x_next, jnp.concatenate([actuator.pack(act), sstate]), demand, cstate, row[1], k + 1), jnp.concatenate([x, f0, demand])
+        aux = jnp.concatenate([actuator.pack(act), sstate])
+        return (x_next, aux, demand, cstate, row[1], k + 1), jnp.concatenate([x, f0, demand])
 
     # Rematerialise each step in the backward pass: reverse mode then stores only the carry per step.
     step = jax.checkpoint(body, prevent_cse=False) if executor.remat else body
@@ -256,7 +257,6 @@ def time_loop(c: Crossing, system, executor: Executor) -> Loop:
         rows, noise = jax.lax.optimization_barrier((stage_rows(ks.astype(dtype)[:, None] * dt + stage_offsets[None, 1:]),
                                                    None if chain is None else chain.inputs(index, chunk, dtype)))
         mid, end, split = step_tables(rows, noise)
-
         if inner == 1:  # one flat loop: one table
             width = mid.shape[1]
             return jax.lax.scan(lambda cc, r: step(cc, split(r[:width], r[width:])), carry,

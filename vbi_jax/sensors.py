@@ -21,8 +21,9 @@ exact kinematics (:class:`~vbi_jax.Kinematics`: the body's absolute displacement
   high-pass that rejects the accelerometer's bias below it), discretised exactly for an input held over
   each sample; the displacement estimate is a second such integration of it.
 
-The noise is a fixed sequence drawn from ``seed`` (counter-based: chunk ``i`` of the time loop uses
-``fold_in(key(seed), i)``), so a rollout is deterministic and differentiable, and seeds are a
+The noise is a fixed sequence drawn from ``seed`` (counter-based: steps ``1024·b … 1024·b + 1023`` use
+``fold_in(key(seed), b)``, whatever the loop's layout), so a rollout is deterministic and
+differentiable, the same seed is the same realisation in every entry point, and seeds are a
 sweep / Monte Carlo axis (:func:`noise_seeds`) like track profiles.
 
 The defaults (:class:`Sensors`'s) are a realistic set, with sources in the field docstrings.
@@ -47,6 +48,8 @@ MICRO_G = 1e-6 * STANDARD_GRAVITY
 """1 µg in m/s² (noise densities are often given in µg/√Hz)."""
 
 AA_ORDERS = (0, 1, 2)
+NOISE_BLOCK = 1024
+"""Steps of sensor noise drawn per key (:meth:`Chain.inputs`)."""
 CHANNELS = ("accelerometer", "deflection")
 """The noisy channels of a :class:`Sensors` set by name (the load cell is ideal)."""
 
@@ -285,10 +288,19 @@ class Chain(NamedTuple):
         """What the chain needs per step of chunk ``index`` of ``length`` steps, tabulated outside the
         loop (length, 2·n_u + 1): the accelerometers' and the deflection sensors' noise in their units
         (drawn in single precision: plenty for noise, and half the cost of double), then 1.0 at the
-        steps after which a sample is taken (else 0.0)."""
-        key = jax.random.fold_in(jax.random.key(jnp.asarray(self.sensors.seed, jnp.uint32)), index)
-        unit = jax.random.normal(key, (length, 2 * self.n), jnp.float32).astype(dtype)
-        ks = index * length + jnp.arange(length)
+        steps after which a sample is taken (else 0.0).  The noise of step ``k`` depends on the seed and
+        ``k`` only (drawn in blocks of :data:`NOISE_BLOCK` steps, block ``b`` from ``fold_in(key(seed),
+        b)``), not on how the loop is chunked: a seed is one realisation in ``simulate``, ``sweep`` and the
+        tuner alike."""
+        start = index * length
+        first = start // NOISE_BLOCK
+        n_blocks = -(-length // NOISE_BLOCK) + 1  # static: enough blocks for any offset of the chunk
+        key = jax.random.key(jnp.asarray(self.sensors.seed, jnp.uint32))
+        blocks = jax.vmap(lambda b: jax.random.normal(jax.random.fold_in(key, b), (NOISE_BLOCK, 2 * self.n),
+                                                      jnp.float32))(first + jnp.arange(n_blocks))
+        unit = jax.lax.dynamic_slice_in_dim(blocks.reshape(n_blocks * NOISE_BLOCK, 2 * self.n),
+                                            start - first * NOISE_BLOCK, length).astype(dtype)
+        ks = start + jnp.arange(length)
         take = (((ks + 1) % self.every) == 0).astype(dtype)
         return jnp.concatenate([unit * self.sigma[None, :2 * self.n], take[:, None]], axis=1)
 

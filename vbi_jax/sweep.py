@@ -38,8 +38,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import controllers as ctl
 from .metrics import PEAKS, SUMMARY, Metrics
-from .plan import (Run, check_model, check_window_samples, default_duration, prepare_track, steps_for,
-                   travelled_range, window_interval)
+from .plan import (Run, check_model, check_span_steps, check_track_resolution, check_window_samples, default_duration,
+                   prepare_track, steps_for, travelled_range, window_interval)
 from .progress import Progress
 from .reduce import Both, History
 from .rollout import FLAT, Crossing, rollout, stage_size
@@ -244,6 +244,7 @@ def plan_entries(vehicle, bridge, controller, speeds, run: Run, track) -> Plan:
         if key not in checked:
             checked[key] = check_model(v, b, c, run.dt, run.n_modes)
         every[i] = checked[key]
+        check_span_steps(b, speeds[i], run.dt)
         d = default_duration(v, b, speeds[i], run.approach) if run.duration is None else run.duration
         n_valid[i] = steps_for(d, run.dt)
         windows[i] = window_interval(run.window, v, b, speeds[i], run.approach)
@@ -252,6 +253,7 @@ def plan_entries(vehicle, bridge, controller, speeds, run: Run, track) -> Plan:
     # at the start, each entry's front axle at its end; the padded steps past an entry's end are masked).
     ranges = [travelled_range(_item(vehicle, i), speeds[i], int(n_valid[i]), run.dt, run.approach) for i in range(n)]
     span = (min(r[0] for r in ranges), max(r[1] for r in ranges))
+    check_track_resolution(track.tree if isinstance(track, Batch) else track, np.max(speeds), run.dt)
     if isinstance(track, Batch):
         track = Batch(prepare_track(track.tree, span, batched=True), track.size)
     else:
