@@ -232,9 +232,14 @@ if __name__ == "__main__":  # print the table of inputs and messages (for the no
     # the hostile inputs of issue 19's fuzz classes (tests/test_hostile_inputs.py)
     import sys
     sys.path.insert(0, str(pathlib.Path(__file__).parent))
-    from test_hostile_inputs import HOSTILE
-    for label, build, _, _ in HOSTILE:
+    from test_hostile_inputs import HOSTILE, MORE_API, NOMINAL, RUN, TRACED, traced_run
+    for label, build, *_ in HOSTILE + MORE_API:
         try:
             build()
         except ValueError as exc:
             print(f"| {label} | {exc} |")
+    # traced values (under jax.jit): the run's status
+    for label, key, value, _ in TRACED:
+        status, failed, _ = traced_run({**NOMINAL, key: value})
+        print(f"| traced: {label} ({key} = {value:g}) | status: "
+              f"{vj.trajectory.describe_status(status, failed, RUN.dt)} |")

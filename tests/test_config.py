@@ -55,7 +55,7 @@ def test_relative_csv_paths_are_taken_from_the_config_file(tmp_path):
     (tmp_path / "rail.csv").write_text("x_m,r_m\n" + "".join(f"{a},{1e-3 * np.sin(a / 5)}\n" for a in x))
     (tmp_path / "s.toml").write_text('[run]\ntrack = "csv:rail.csv"\n')
     sc = config.load(tmp_path / "s.toml")
-    assert isinstance(sc.track, ir.Profile) and sc.names["track"] == "csv:" + str(tmp_path / "rail.csv")
+    assert isinstance(sc.track, ir.TabulatedProfile) and sc.names["track"] == "csv:" + str(tmp_path / "rail.csv")
 
 
 @pytest.mark.parametrize("text, needle", [

@@ -91,7 +91,29 @@ def test_measured_profile_from_csv_passes_through_its_samples(tmp_path):
     np.testing.assert_allclose(np.asarray(ir.rail_profile(prof, x)[0]), r, atol=1e-13)
     assert float(ir.rail_profile(prof, 0.0)[0]) == pytest.approx(r[0], abs=1e-13)  # held before the record
     smooth = ir.read_csv(path, max_wavenumber=2 * math.pi / 2.0)  # wavelengths >= 2 m only
-    assert np.asarray(smooth.wavenumber).max() <= 2 * math.pi / 2.0
+    assert 0 < smooth.bandwidth <= 2 * math.pi / 2.0
+    assert prof.bandwidth == pytest.approx(math.pi / 0.25)  # unfiltered: up to the samples' Nyquist
+
+
+def test_a_measured_profile_is_a_table_whose_derivatives_match_the_exact_profile():
+    # Three cosines sampled at 1 cm over 200 m (not periodic in the record), against their closed form
+    # between the samples, away from the record's ends.  The tolerances are the FFT's leakage of a
+    # record that does not repeat (its end slopes differ): 1e-6 of the range in r and 1e-2 in r''
+    # unfiltered; 1e-4 / 1e-2 band-limited at 0.5 m, where truncating the leaked tail adds to it.
+    exact = ir.Profile(np.array([2e-3, 5e-4, 1e-4]), 2 * np.pi / np.array([20.0, 3.1, 0.7]), np.array([0.3, 1.1, 2.0]))
+    x = -50.0 + 0.01 * np.arange(20001)
+    r = np.asarray(ir.rail_profile(exact, x)[0])
+    xm = np.linspace(0.0, 100.0, 20011)
+    want = [np.asarray(v) for v in ir.rail_profile(exact, xm)]
+    for table, tol in ((ir.from_samples(x, r), (1e-6, 1e-3, 1e-2)),
+                       (ir.from_samples(x, r, max_wavenumber=2 * np.pi / 0.5), (1e-4, 1e-3, 1e-2))):
+        assert isinstance(table, ir.TabulatedProfile)
+        got = [np.asarray(v) for v in ir.rail_profile(table, xm)]
+        for g, w, t in zip(got, want, tol):
+            assert np.max(np.abs(g - w)) <= t * np.max(np.abs(w))
+    # memory in proportion to the samples: a table, nodes at most TABLE_RESOLUTION/band apart
+    banded = ir.from_samples(x, r, max_wavenumber=2 * np.pi / 0.05)
+    assert banded.spacing <= ir.TABLE_RESOLUTION / (2 * np.pi / 0.05) and banded.values.shape[1] == 4
 
 
 @pytest.mark.parametrize("call, match", [
@@ -104,6 +126,8 @@ def test_measured_profile_from_csv_passes_through_its_samples(tmp_path):
     (lambda: ir.sine(0.01, 0.0), "wavelength"),
     (lambda: ir.step(0.01, 1.0, -1.0), "length"),
     (lambda: ir.from_samples([0, 1, 3, 4], [0, 0, 0, 0]), "evenly spaced"),
+    (lambda: ir.from_samples([0, 1, 2, 3], [0, 0, 0, 0], max_wavenumber=-1.0), "max_wavenumber"),
+    (lambda: ir.from_samples([0, 1, 2, 3], [0, 0, 0, 0], max_wavenumber=True), "max_wavenumber"),
 ])
 def test_bad_input_is_refused_by_name(call, match):
     with pytest.raises(ValueError, match=match):

@@ -16,7 +16,7 @@ FILES = ["fig03_mode_shapes.png", "fig07_body_response.png", "fig08_midspan.png"
 
 def test_reproduce_quick_writes_every_file(tmp_path):
     out = tmp_path / "paper"
-    assert main(["reproduce", "--quick", "--no-tuning", "--out", str(out)]) == 0
+    assert main(["reproduce", "--quick", "--only", "paper", "--out", str(out)]) == 0
     for name in FILES:
         assert (out / name).stat().st_size > 0, name
     for name in FILES[:6]:
@@ -121,3 +121,50 @@ def test_reproduce_train_quick_writes_every_file(tmp_path):
     csv = (out / "speed.csv").read_text().splitlines()
     assert len(csv) == 1 + 3
     assert out / "README.md" in paths and "quick mode" in (out / "README.md").read_text()
+
+
+def test_stages_are_selectable_by_name():
+    from vbi_app import reproduce
+
+    assert reproduce.select() == reproduce.STAGES
+    assert reproduce.select(only="tuning,paper") == ("paper", "tuning")
+    assert reproduce.select(skip="train") == ("paper", "tuning", "rough_track", "control")
+    for kwargs, needle in (({"only": "paper,trains"}, "--only takes stage names from paper, tuning"),
+                           ({"skip": ""}, "--skip takes"), ({"only": "paper", "skip": "train"}, "not both"),
+                           ({"skip": ",".join(reproduce.STAGES)}, "leaves no stage")):
+        with pytest.raises(ValueError, match=needle):
+            reproduce.select(**kwargs)
+
+
+def test_a_stage_reports_progress_with_an_eta_and_its_compile_time(monkeypatch, tmp_path):
+    import time
+
+    import jax
+    import jax.numpy as jnp
+
+    from vbi_app import reproduce
+
+    def slow_stage(out, quick):
+        jax.jit(lambda x: jnp.sin(x) * 2.0 + x ** 3)(jnp.arange(7.0)).block_until_ready()  # something to compile
+        time.sleep(0.35)
+        return [out / "a"]
+
+    monkeypatch.setattr(reproduce, "HEARTBEAT_S", 0.1)
+    monkeypatch.setattr(reproduce, "WRITERS", {"paper": slow_stage})
+    lines = []
+    (stage, paths, timing), = reproduce.run(["paper"], {"paper": tmp_path}, expected={"paper": 100.0},
+                                            log=lines.append)
+    beats = [line for line in lines if "eta" in line]
+    assert len(beats) >= 2 and "reproduce paper (1/1)" in beats[0] and "(last run: 100 s)" in beats[0]
+    assert timing.wall >= 0.35 and 0 < timing.compile < timing.wall and paths == [tmp_path / "a"]
+    assert "| paper |" in reproduce.table([timing]) and "| total |" in reproduce.table([timing])
+    # the times are kept for the next run's ETAs, merged with stages timed earlier
+    path = reproduce.write_timings(tmp_path / "timings.json", [timing])
+    reproduce.write_timings(path, [reproduce.Timing("train", 5.0, 1.0)])
+    assert reproduce.previous_timings(path) == {"paper": pytest.approx(timing.wall), "train": 5.0}
+
+
+def test_reproduce_refuses_an_unknown_stage_in_one_line(capsys):
+    assert main(["reproduce", "--only", "paper,nosuch"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--only takes stage names" in err[0]

@@ -80,7 +80,8 @@ def _simulate_parser(sub) -> None:
     s.add_argument("--duration", type=float, default=None, help="[s]; default: 1 s after the last axle leaves")
     s.add_argument("--track", default="smooth",
                    help="rail profile: smooth, german-low, german-high, fra-1 … fra-6, iso8608-A … iso8608-H "
-                        "(seeded samples), sine:AMPLITUDE_M:WAVELENGTH_M, or csv:PATH (x [m], r [m])")
+                        "(seeded samples), sine:AMPLITUDE_M:WAVELENGTH_M, csv:PATH (a measured record: x [m], r [m]) "
+                        "or csv:PATH:SHORTEST_M (the record low-passed to wavelengths >= SHORTEST_M)")
     s.add_argument("--seed", type=int, default=0, help="seed of a sampled --track profile")
     s.add_argument("--approach", type=float, default=0.0,
                    help="rigid track before the span [m]; a rough profile fades in over its first half")
@@ -189,8 +190,9 @@ def _reproduce_parser(sub) -> None:
                    help="output directory of the realistic control problem (sensors, actuator limits, LQG, validation)")
     r.add_argument("--train-out", default="results/train",
                    help="output directory of the 8-car train study (deck acceleration, passenger comfort)")
-    r.add_argument("--no-tuning", action="store_true",
-                   help="only the paper's figures and tables (no tuning, rough-track, control or train study)")
+    r.add_argument("--only", default=None, metavar="STAGES",
+                   help="run only these stages, comma-separated, of: paper, tuning, rough_track, control, train")
+    r.add_argument("--skip", default=None, metavar="STAGES", help="run every stage but these (comma-separated)")
     r.add_argument("--quick", action="store_true",
                    help="smoke test: dt = 4e-4 s, 15 sweep speeds, no SMC gain search, two tuning iterations")
 

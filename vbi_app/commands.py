@@ -158,7 +158,7 @@ def sweep(args) -> int:
                            + [res.max_force, res.rms_body_disp, res.rms_body_acc, res.rms_body_acc_wk,
                               res.rms_body_acc_wb, res.sperling_wz, res.rms_window, res.max_deck_acc,
                               np.max(res.max_car_acc, axis=1), np.max(res.rms_car_acc_wk, axis=1)])
-    status = [vj.STATUS[int(c)] for c in res.status]
+    status = [vj.status_kind(c) for c in res.status]
     table = io.csv_bytes(header, [[*r[:2], int(r[2]), *r[3:], st] for r, st in zip(rows.tolist(), status)])
     i, j, k = (int(np.argmax(a)) for a in (res.max_body_disp, res.max_midspan, res.max_deck_acc))
     peaks = dict(max_body_disp=float(res.max_body_disp[i]), at_kmh=float(kmh[i]),
@@ -264,6 +264,7 @@ def tune_sets(args, vehicle, bridge) -> tuple[list | None, tuning.Holdout | None
 
 def tune(args) -> int:
     """``vbi-jax tune``: gains tuned by gradients into tune.json and figures."""
+    check_int("--max-steps", args.max_steps, lower=1, upper=100_000)  # named as the flag, not as Optimizer's field
     vehicle, bridge = vj.paper_bogie(), vj.paper_bridge()
     constraints = parse_constraints(args.constraint) or None  # tune checks them by name before compiling
     kmh, case = _tune_speeds(args)
@@ -329,9 +330,17 @@ def reproduce_all(args) -> int:
     """``vbi-jax reproduce``: the paper's figures and the studies into results/."""
     outs = {"paper": args.out, "tuning": args.tuning_out, "rough_track": args.rough_out, "control": args.control_out,
             "train": args.train_out}
-    stages = ("paper",) if args.no_tuning else reproduce.STAGES
-    for stage, paths in reproduce.run(stages, outs, quick=args.quick):
-        print(f"{stage}: wrote " + ", ".join(str(p) for p in paths))
+    stages = reproduce.select(args.only, args.skip)
+    timings_file = Path(args.out).parent / "timings.json"  # results/timings.json by default
+    timings = []
+    for stage, paths, timing in reproduce.run(stages, outs, quick=args.quick,
+                                              expected=reproduce.previous_timings(timings_file),
+                                              log=lambda line: print(line, file=sys.stderr, flush=True)):
+        print(f"{stage}: wrote " + ", ".join(str(p) for p in paths), flush=True)
+        timings.append(timing)
+    print(reproduce.table(timings))
+    if not args.quick:  # a smoke run's times would make poor ETAs
+        print(f"wrote {reproduce.write_timings(timings_file, timings)}")
     return 0
 
 

@@ -29,7 +29,7 @@ from .metrics import METRICS, Metrics, peak, rms, summary
 # The entry points and what they return
 from .simulate import simulate
 from .sweep import Batch, SweepResult, batch, sweep
-from .trajectory import STATUS, DivergedError, Trajectory
+from .trajectory import STATUS, DivergedError, InvalidParameterError, Trajectory, status_kind
 
 # Presets: the paper's case, its verification case, and published cars and trains
 from .params import biggs_bridge, biggs_vehicle, paper_bogie, paper_bridge
@@ -38,7 +38,7 @@ from .car import ZENG2014_CAR_LENGTH, ZENG2014_SOURCE, zeng2014_bridge, zeng2014
 from .train import CRH2_FORMATION, zeng2014_train
 
 # Submodules: ride comfort, track profiles, Monte Carlo, forward-mode derivatives
-from . import comfort, derivatives, irregularity, montecarlo
+from . import admissible, comfort, derivatives, irregularity, montecarlo
 from .version import __version__
 
 __all__ = [
@@ -53,12 +53,12 @@ __all__ = [
     "Run", "plan", "Crossing", "Executor", "rollout", "History", "Both", "Metrics", "METRICS",
     "default_duration", "crossing_window", "window_interval",
     # entry points and results
-    "simulate", "Trajectory", "STATUS", "DivergedError", "sweep", "SweepResult", "Batch", "batch", "summary",
+    "simulate", "Trajectory", "STATUS", "status_kind", "DivergedError", "InvalidParameterError", "sweep", "SweepResult", "Batch", "batch", "summary",
     "peak", "rms",
     # presets
     "paper_bogie", "paper_bridge", "paper_pid", "paper_smc", "biggs_vehicle", "biggs_bridge", "zeng2014_trailer_car",
     "zeng2014_motor_car", "zeng2014_bridge", "zeng2014_train", "ZENG2014_CAR_LENGTH", "ZENG2014_SOURCE",
     "CRH2_FORMATION",
     # submodules
-    "comfort", "irregularity", "montecarlo", "derivatives", "__version__",
+    "admissible", "comfort", "irregularity", "montecarlo", "derivatives", "__version__",
 ]

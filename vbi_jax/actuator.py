@@ -35,7 +35,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .pytree import pytree_dataclass, static_field
-from .validate import check_nonnegative, check_positive, check_real, check_scalar, is_concrete
+from .validate import NONNEGATIVE, POSITIVE, Range, check_ranges, check_real, check_scalar, is_concrete
+
+LIMIT = Range(lower=0.0, lower_open=True, allow_inf=True)
+"""A limit: > 0, or +inf (none)."""
 
 
 @pytree_dataclass
@@ -56,12 +59,12 @@ class BumpStop:
     stiffness: Any = 2.0e6
     damping: Any = 2.0e3
 
+    RANGES = {"clearance": POSITIVE, "stiffness": POSITIVE, "damping": NONNEGATIVE}
+
     def __post_init__(self) -> None:
-        check_positive("BumpStop.clearance", self.clearance)
+        check_ranges(self)
         check_scalar("BumpStop.clearance", self.clearance, "one stroke limit [m] for all actuators")
-        check_positive("BumpStop.stiffness", self.stiffness)
         check_scalar("BumpStop.stiffness", self.stiffness, "one stiffness [N/m] for all actuators")
-        check_nonnegative("BumpStop.damping", self.damping)
         check_scalar("BumpStop.damping", self.damping, "one damping [N·s/m] for all actuators")
 
     def force(self, stroke, rate):
@@ -113,18 +116,18 @@ class Actuator:
     bump_stop: BumpStop | None = None
     order: int = static_field(default=1)
 
+    RANGES = {"force_limit": LIMIT, "tau": NONNEGATIVE, "rate_limit": LIMIT}
+
     def __post_init__(self) -> None:
+        check_ranges(self)
         if self.force_limit is not None:
-            check_real("Actuator.force_limit", self.force_limit, lower=0.0, lower_open=True, allow_inf=True)
             check_scalar("Actuator.force_limit", self.force_limit, "one limit [N] for all actuators")
-        check_nonnegative("Actuator.tau", self.tau)
         check_scalar("Actuator.tau", self.tau, "one time constant [s] for all actuators")
         if self.period is not None:
             if isinstance(self.period, bool) or not isinstance(self.period, (int, float, np.floating, np.integer)):
                 raise ValueError(f"Actuator.period must be a number of seconds or None, got {self.period!r}")
             check_real("Actuator.period", self.period, lower=0.0, lower_open=True)
         if self.rate_limit is not None:
-            check_real("Actuator.rate_limit", self.rate_limit, lower=0.0, lower_open=True, allow_inf=True)
             check_scalar("Actuator.rate_limit", self.rate_limit, "one rate limit [N/s] for all actuators")
         if self.bump_stop is not None and not isinstance(self.bump_stop, BumpStop):
             raise ValueError(f"Actuator.bump_stop must be a vbi_jax.BumpStop or None, got {type(self.bump_stop).__name__}")

@@ -20,6 +20,14 @@ def wavenumbers(bridge: Bridge, n_modes: int):
     return i * jnp.pi / bridge.L
 
 
+def fastest_modal_rate(bridge: Bridge, n_modes: int):
+    """The faster of the highest mode's ``ω_n`` and its damping rate ``c/μ + 2ζω_n`` [rad/s]: plain
+    arithmetic, so it takes concrete numbers (numpy) and traced ones alike."""
+    omega = (n_modes * np.pi / bridge.L) ** 2 * (bridge.E * bridge.I / bridge.mu) ** 0.5
+    damped = bridge.c / bridge.mu + 2 * bridge.zeta * omega
+    return np.maximum(omega, damped) if isinstance(omega, np.floating) else jnp.maximum(omega, damped)
+
+
 def natural_frequencies(bridge: Bridge, n_modes: int):
     """``ω_i = (iπ/L)² √(EI/μ)`` (n_modes,) [rad/s]."""
     return wavenumbers(bridge, n_modes) ** 2 * jnp.sqrt(bridge.EI / bridge.mu)

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .pytree import pytree_dataclass, static_field
-from .validate import check_choice, check_nonnegative, check_positive, is_concrete
+from .validate import NONNEGATIVE, POSITIVE, check_choice, check_ranges, is_concrete
 from .assembly import ACTUATIONS, make_block
 from .params import STANDARD_GRAVITY, Bridge
 
@@ -63,20 +63,19 @@ class Car:
     gravity: Any = STANDARD_GRAVITY
     actuation: str = static_field(default="primary")
 
+    RANGES = {"body_mass": POSITIVE, "body_inertia": POSITIVE, "bogie_mass": POSITIVE, "bogie_inertia": POSITIVE,
+              "wheel_mass": NONNEGATIVE, "bogie_half_distance": POSITIVE, "half_wheelbase": POSITIVE, "k1": POSITIVE,
+              "c1": NONNEGATIVE, "k2": POSITIVE, "c2": NONNEGATIVE, "gravity": POSITIVE}
+
     def __post_init__(self) -> None:
         check_choice("Car.actuation", self.actuation, ACTUATIONS)
         for name in ("body_mass", "body_inertia", "bogie_mass", "bogie_inertia", "bogie_half_distance",
                      "half_wheelbase", "gravity"):
-            check_positive(f"Car.{name}", getattr(self, name))
             if is_concrete(getattr(self, name)) and np.ndim(getattr(self, name)) != 0:
                 raise ValueError(f"Car.{name} must be a scalar, got shape {np.shape(getattr(self, name))}")
         for name, n in (("wheel_mass", 4), ("k1", 4), ("c1", 4), ("k2", 2), ("c2", 2)):
             _check_shape(f"Car.{name}", getattr(self, name), n)
-        check_nonnegative("Car.wheel_mass", self.wheel_mass)
-        check_positive("Car.k1", self.k1)
-        check_positive("Car.k2", self.k2)
-        check_nonnegative("Car.c1", self.c1)
-        check_nonnegative("Car.c2", self.c2)
+        check_ranges(self)
         if is_concrete((self.bogie_half_distance, self.half_wheelbase)) and not (
                 float(self.bogie_half_distance) > float(self.half_wheelbase)):
             raise ValueError("Car.bogie_half_distance must exceed Car.half_wheelbase (the bogies may not "

@@ -30,7 +30,7 @@ from .params import Vehicle
 from .pytree import pytree_dataclass, static_field
 from .sensors import Measurement, Sensors, check_sensors
 from .train import Train
-from .validate import check_choice, check_nonnegative, check_positive, is_concrete
+from .validate import NONNEGATIVE, POSITIVE, check_choice, check_ranges, is_concrete
 
 
 class ControlContext(NamedTuple):
@@ -55,7 +55,6 @@ class ControlContext(NamedTuple):
 
 
 def _per_actuator(name: str, value) -> None:
-    check_nonnegative(name, value)
     if is_concrete(value) and np.ndim(value) > 1:
         raise ValueError(f"{name} must be a scalar or one value per actuator, got shape {np.shape(value)}")
 
@@ -101,7 +100,10 @@ class PID:
     actuator: Actuator = Actuator()
     sensors: Sensors | None = None
 
+    RANGES = {"kp": NONNEGATIVE, "ki": NONNEGATIVE, "kd": NONNEGATIVE}
+
     def __post_init__(self) -> None:
+        check_ranges(self)
         for name in ("kp", "ki", "kd"):
             _per_actuator(f"PID.{name}", getattr(self, name))
         check_actuator("PID", self.actuator)
@@ -132,7 +134,10 @@ class Skyhook:
     actuator: Actuator = Actuator()
     sensors: Sensors | None = None
 
+    RANGES = {"c_sky": NONNEGATIVE}
+
     def __post_init__(self) -> None:
+        check_ranges(self)
         _per_actuator("Skyhook.c_sky", self.c_sky)
         check_actuator("Skyhook", self.actuator)
         check_sensors("Skyhook", self.sensors)
@@ -213,11 +218,12 @@ class SMC:
     sensors: Sensors | None = None
     boundary: str = static_field(default="sign")
 
+    RANGES = {"alpha": POSITIVE, "k": NONNEGATIVE, "phi": POSITIVE}
+
     def __post_init__(self) -> None:
         check_choice("SMC.boundary", self.boundary, BOUNDARIES)
-        check_positive("SMC.alpha", self.alpha)
+        check_ranges(self)
         _per_actuator("SMC.k", self.k)
-        check_positive("SMC.phi", self.phi)
         check_actuator("SMC", self.actuator)
         check_sensors("SMC", self.sensors)
         if self.model is not None and not isinstance(self.model, (Vehicle, Car, Train)):

@@ -12,6 +12,9 @@ from __future__ import annotations
 
 from typing import Callable
 
+RK4_STABILITY_LIMIT = 2.78
+"""ω·dt above which classical RK4 is unstable for an undamped oscillator (2√2 ≈ 2.83, with margin)."""
+
 
 def rk4(f: Callable, with_slope: bool = False) -> Callable:
     """Return the classical RK4 step for ``f(x, u) -> ẋ``; ``with_slope``: the step returns

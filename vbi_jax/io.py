@@ -77,8 +77,48 @@ def write_set(folder: str | os.PathLike, files: dict[str, bytes]) -> list[Path]:
     atomically, with SIGINT held back until the last one is in place — so an interrupted run leaves the
     previous set or the new one, never a mix of both (the interrupt is delivered right after)."""
     out = ensure_dir(check_outputs(folder, list(files)))
+    for parent in sorted({(out / name).parent for name in files}):
+        ensure_dir(parent)
     with _sigint_held():
         return [write_bytes_atomic(out / name, data) for name, data in files.items()]
+
+
+class Staged:
+    """A result set held in memory while it is computed and written whole by :meth:`commit`
+    (:func:`write_set`): a study that fails or is interrupted half-way leaves the previous set in
+    place, not a mix.  ``folder`` is checked on construction (:func:`check_outputs`), before the work;
+    names may hold sub-folders (``"case/tune.json"``)."""
+
+    def __init__(self, folder: str | os.PathLike):
+        self.folder = check_outputs(folder, [])
+        self.files: dict[str, bytes] = {}
+
+    def add(self, name: str, data: bytes) -> Path:
+        """Stage ``data`` as ``name``; returns the path it will have."""
+        if name in self.files:
+            raise ValueError(f"{str(self.folder / name)!r} is staged twice")
+        self.files[name] = data
+        return self.folder / name
+
+    def figure(self, fig, name: str, dpi: int = 150) -> Path:
+        return self.add(name, figure_bytes(fig, Path(name).suffix.lstrip(".") or "png", dpi))
+
+    def csv(self, name: str, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
+        return self.add(name, csv_bytes(header, rows))
+
+    def json(self, name: str, obj: Any) -> Path:
+        return self.add(name, json_bytes(obj))
+
+    def text(self, name: str, text: str) -> Path:
+        return self.add(name, text.encode("utf-8"))
+
+    def include(self, other: "Staged", under: str) -> list[Path]:
+        """Stage every file of ``other`` under the sub-folder ``under``."""
+        return [self.add(f"{under}/{name}", data) for name, data in other.files.items()]
+
+    def commit(self) -> list[Path]:
+        """Write the set (:func:`write_set`); returns the paths written."""
+        return write_set(self.folder, self.files)
 
 
 @contextlib.contextmanager

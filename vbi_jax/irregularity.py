@@ -21,9 +21,11 @@ Samples (:func:`sample`) use the spectral representation ``r(x) = Σ_k a_k cos(�
 sample has the target variance exactly and its periodogram equals the target at the grid's
 wavenumbers.  A :class:`Profile` (a pytree of the three arrays) evaluates ``r``, ``r'`` and ``r''``
 in closed form at any ``x`` (:func:`rail_profile`), which is what a wheel following the rail at speed
-``v`` needs (``ż ⊃ v r'``, ``z̈ ⊃ v² r''``).  Deterministic profiles — :func:`sine`, :func:`step`,
-:func:`ramp` and :func:`from_samples` (e.g. a measured profile from a CSV file,
-:func:`read_csv`) — are Profiles too.
+``v`` needs (``ż ⊃ v r'``, ``z̈ ⊃ v² r''``).  Deterministic profiles — :func:`sine`, :func:`step`
+and :func:`ramp` — are Profiles too.  A measured profile (:func:`from_samples`, from a CSV file
+:func:`read_csv`) is a :class:`TabulatedProfile`: its heights and their spectral derivatives on a
+grid, interpolated between nodes, so that a record of any length costs memory in proportion to its
+samples (10 km at 1 cm: 10⁶ samples), never one cosine per sample.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import math
 from pathlib import Path
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -150,12 +153,14 @@ class TabulatedProfile(NamedTuple):
     between them ``r``, ``r'`` and ``r''`` are cubic Hermite interpolants, each from its own value and
     slope, so all three are continuous with continuous slopes.  Beyond the nodes the profile holds its
     end values with zero slope and curvature (as a :class:`Profile`'s ``start``/``stop``); the simulator
-    refuses a run whose axles would leave the table (:meth:`covers`).  A pytree: tables on one grid
-    stack into a batch and vmap."""
+    refuses a run whose axles would leave the table (:meth:`covers`).  ``bandwidth`` [rad/m]: the
+    highest wavenumber the table carries (the simulator checks that its time step resolves it at the
+    speed); ``None``: not stated (no check).  A pytree: tables on one grid stack into a batch and vmap."""
 
     values: jnp.ndarray
     origin: float
     spacing: float
+    bandwidth: float | None = None
 
     @property
     def stop(self):
@@ -165,6 +170,17 @@ class TabulatedProfile(NamedTuple):
     def covers(self, lo: float, hi: float) -> bool:
         """Whether ``[lo, hi]`` [m] lies within the nodes (concrete tables only)."""
         return bool(np.all(np.asarray(self.origin) <= lo) and np.all(np.asarray(self.stop) >= hi))
+
+    def window(self, lo: float, hi: float) -> "TabulatedProfile":
+        """The nodes that cover ``[lo, hi]`` [m] (and one more on each side), as a smaller table (a
+        concrete, unbatched table only); interpolation inside ``[lo, hi]`` is unchanged."""
+        n = np.shape(self.values)[0]
+        h, x0 = float(self.spacing), float(self.origin)
+        first = max(0, int(math.floor((lo - x0) / h)) - 1)
+        last = min(n - 1, int(math.ceil((hi - x0) / h)) + 1)
+        if first == 0 and last == n - 1:
+            return self
+        return TabulatedProfile(self.values[first:last + 1], x0 + first * h, h, self.bandwidth)
 
     def interpolate(self, x):
         """``(r, r', r'')`` at ``x`` [m] (any shape)."""
@@ -211,9 +227,29 @@ def tabulate(profile: Profile, start: float, stop: float, spacing: float | None 
     x = start + spacing * jnp.arange(n, dtype=jnp.result_type(float))
     xc = jnp.clip(x, profile.start, profile.stop)
     inside = ((x >= profile.start) & (x <= profile.stop)).astype(x.dtype)
-    r, d1, d2, d3 = _sums(profile, xc, (0, 1, 2, 3))
+    r, d1, d2, d3 = _sums_in_blocks(profile, xc)
+    bandwidth = None
+    if not isinstance(profile.wavenumber, jax.core.Tracer):
+        bandwidth = float(np.max(np.abs(np.asarray(profile.wavenumber)), initial=0.0))
     return TabulatedProfile(jnp.stack([r, inside * d1, inside * d2, inside * d3], axis=-1), float(start),
-                            float(spacing))
+                            float(spacing), bandwidth)
+
+
+SUM_BLOCK_ELEMENTS = 1 << 22
+"""Nodes × cosines summed at once when tabulating (32 MiB per array in float64)."""
+
+
+def _sums_in_blocks(profile: Profile, x):
+    """``(r, r', r'', r''')`` at the nodes ``x`` (N,), summed over blocks of nodes so that the
+    (nodes × cosines) arrays stay within :data:`SUM_BLOCK_ELEMENTS` whatever the profile's size."""
+    n, k = x.shape[0], max(1, np.shape(profile.amplitude)[-1])
+    per = max(1, SUM_BLOCK_ELEMENTS // k)
+    if n <= per:
+        return _sums(profile, x, (0, 1, 2, 3))
+    blocks = -(-n // per)
+    padded = jnp.concatenate([x, jnp.full((blocks * per - n,), x[-1], x.dtype)]).reshape(blocks, per)
+    out = jax.lax.map(lambda xb: jnp.stack(_sums(profile, xb, (0, 1, 2, 3))), padded)  # (blocks, 4, per)
+    return tuple(jnp.moveaxis(out, 1, 0).reshape(4, -1)[:, :n])
 
 
 def _check_band(band):
@@ -270,31 +306,62 @@ def ramp(rise: float, at: float, length: float) -> Profile:
     return step(rise, at + length / 2, length)
 
 
-def from_samples(x, r, *, max_wavenumber: float | None = None) -> Profile:
-    """A profile through samples ``r`` [m] at increasing, evenly spaced ``x`` [m] (a measured profile):
-    its discrete Fourier series (period: the record length), truncated at ``max_wavenumber``
-    [rad/m] if given, so ``r'`` and ``r''`` exist.  Outside ``[x[0], x[-1]]`` it holds its end values."""
+MAX_TABLE_NODES = 50_000_000
+"""The most nodes :func:`from_samples` builds (1.6 GB of table in float64)."""
+
+
+def from_samples(x, r, *, max_wavenumber: float | None = None) -> TabulatedProfile:
+    """A measured profile: samples ``r`` [m] at increasing, evenly spaced ``x`` [m], as a
+    :class:`TabulatedProfile` of ``r`` and its derivatives.
+
+    The derivatives are spectral: the record less the straight line through its end samples (so that
+    its periodic continuation has no jump) is expanded by FFT, truncated at ``max_wavenumber`` [rad/m]
+    if given, differentiated term by term, and the line added back.  Without ``max_wavenumber`` the
+    nodes are the samples, and the table passes through them; with it, the band-limited record is
+    resampled (FFT zero-padding) onto a grid fine enough for the table's interpolation
+    (:data:`TABLE_RESOLUTION` / ``max_wavenumber``, never coarser than the samples).  The table's
+    ``bandwidth`` is the highest wavenumber kept, which the simulator checks against its time step at
+    the speed (:data:`vbi_jax.plan.MIN_STEPS_PER_WAVELENGTH`): a record sampled at 1 cm carries
+    wavelengths down to 2 cm, which a run at dt = 1e-4 s resolves only below 25 m/s, so pass the
+    shortest wavelength the study needs, e.g. ``max_wavenumber = 2π/0.1`` for 10 cm.  Memory and time
+    grow as the samples (n log n).  A run whose axles leave ``[x[0], x[-1]]`` is refused: place the
+    record under the crossing (``x`` in the span's coordinate, 0 at the left support)."""
     x, r = np.asarray(x, dtype=float), np.asarray(r, dtype=float)
     if x.ndim != 1 or x.shape != r.shape or x.size < 4:
         raise ValueError("x and r must be 1-D arrays of the same length, at least 4 samples")
     dx = np.diff(x)
-    if not (np.all(dx > 0) and np.allclose(dx, dx[0], rtol=1e-6)):
-        raise ValueError("x must be increasing and evenly spaced [m]")
+    if not (np.all(np.isfinite(x)) and np.all(dx > 0) and np.allclose(dx, dx[0], rtol=1e-6)):
+        raise ValueError("x must be finite, increasing and evenly spaced [m]")
     if not np.all(np.isfinite(r)):
         raise ValueError("r must be finite [m]")
-    n = x.size
-    c = np.fft.rfft(r) / n
-    k = 2 * math.pi * np.fft.rfftfreq(n, d=dx[0])
-    amp = 2 * np.abs(c)
-    amp[0] /= 2
-    if n % 2 == 0:
-        amp[-1] /= 2
-    phase = np.angle(c) - k * x[0]
-    keep = np.ones_like(k, bool) if max_wavenumber is None else k <= max_wavenumber
-    return Profile(amp[keep], k[keep], phase[keep], start=float(x[0]), stop=float(x[-1]))
+    n, h = x.size, (x[-1] - x[0]) / (x.size - 1)
+    nyquist = math.pi / h
+    if max_wavenumber is not None and (isinstance(max_wavenumber, bool) or not isinstance(
+            max_wavenumber, (int, float, np.integer, np.floating)) or not 0 < max_wavenumber < math.inf):
+        raise ValueError(f"max_wavenumber must be a number in (0, inf) [rad/m], got {max_wavenumber!r}")
+    band = nyquist if max_wavenumber is None else min(float(max_wavenumber), nyquist)
+    refine = 1 if max_wavenumber is None else max(1, math.ceil(h * band / TABLE_RESOLUTION))
+    nodes = (n - 1) * refine + 1
+    if nodes > MAX_TABLE_NODES:
+        raise ValueError(f"from_samples: {n} samples at max_wavenumber = {band:g} rad/m need {nodes} table nodes, "
+                         f"more than {MAX_TABLE_NODES}: pass a lower max_wavenumber or a shorter record")
+    slope = (r[-1] - r[0]) / (x[-1] - x[0])
+    coeffs = np.fft.rfft(r - (r[0] + slope * (x - x[0])))
+    k = 2 * math.pi * np.fft.rfftfreq(n, d=h)
+    coeffs[k > band] = 0.0
+    if n % 2 == 0 and refine > 1:
+        coeffs[-1] *= 0.5  # the Nyquist term, counted once in n samples, would count twice on the finer grid
+    values = np.empty((nodes, 4))
+    for order in range(4):
+        values[:, order] = np.fft.irfft(coeffs * (1j * k) ** order, n * refine)[:nodes] * refine
+    xs = x[0] + h / refine * np.arange(nodes)
+    values[:, 0] += r[0] + slope * (xs - x[0])
+    values[:, 1] += slope
+    kept = k[np.abs(coeffs) > 0]
+    return TabulatedProfile(values, float(x[0]), float(h / refine), float(np.max(kept, initial=0.0)))
 
 
-def read_csv(path: str | Path, **kwargs) -> Profile:
+def read_csv(path: str | Path, **kwargs) -> TabulatedProfile:
     """:func:`from_samples` of a two-column CSV file ``x [m], r [m]`` (a header line is skipped)."""
     rows = []
     with open(path, newline="") as fh:

@@ -19,7 +19,7 @@ import numpy as np
 
 from .assembly import make_block
 from .pytree import pytree_dataclass, static_field
-from .validate import check_int, check_nonnegative, check_positive, check_real, is_concrete
+from .validate import NONNEGATIVE, POSITIVE, REAL, Range, check_int, check_positive, check_ranges, is_concrete
 
 STANDARD_GRAVITY = 9.81
 """m/s²; the default of :attr:`Vehicle.gravity`."""
@@ -47,11 +47,11 @@ class Bridge:
     c: Any = 0.0
     zeta: Any = 0.0
 
+    RANGES = {"L": POSITIVE, "E": POSITIVE, "I": POSITIVE, "mu": POSITIVE, "c": NONNEGATIVE,
+              "zeta": Range(lower=0.0, upper=1.0, upper_open=True)}
+
     def __post_init__(self) -> None:
-        for name in ("L", "E", "I", "mu"):
-            check_positive(f"Bridge.{name}", getattr(self, name))
-        check_nonnegative("Bridge.c", self.c)
-        check_real("Bridge.zeta", self.zeta, lower=0.0, upper=1.0, upper_open=True)
+        check_ranges(self)
         for name in ("L", "E", "I", "mu", "c", "zeta"):
             if is_concrete(getattr(self, name)) and np.ndim(getattr(self, name)) != 0:
                 raise ValueError(f"Bridge.{name} must be a scalar, got shape {np.shape(getattr(self, name))}")
@@ -100,8 +100,12 @@ class Vehicle:
     gravity: Any = STANDARD_GRAVITY
     body_dofs: int = static_field(default=2)
 
+    RANGES = {"body_mass": NONNEGATIVE, "body_inertia": NONNEGATIVE, "axle_offsets": REAL, "k": NONNEGATIVE,
+              "c": NONNEGATIVE, "wheel_mass": NONNEGATIVE, "axle_loads": NONNEGATIVE, "gravity": POSITIVE}
+
     def __post_init__(self) -> None:
-        if self.body_dofs not in BODY_DOFS:
+        if isinstance(self.body_dofs, bool) or not isinstance(self.body_dofs, (int, np.integer)) or \
+                self.body_dofs not in BODY_DOFS:
             raise ValueError(f"Vehicle.body_dofs must be one of 0, 1, 2; got {self.body_dofs!r}")
         names = ("axle_offsets", "k", "c", "wheel_mass", "axle_loads")
         shapes = {}
@@ -114,15 +118,10 @@ class Vehicle:
                 shapes[name] = np.shape(arr)[0]
         if len(set(shapes.values())) > 1:
             raise ValueError(f"Vehicle axle arrays must all have length n_axles; got lengths {shapes}")
-        check_real("Vehicle.axle_offsets", self.axle_offsets)
-        for name in ("k", "c", "wheel_mass", "axle_loads"):
-            check_nonnegative(f"Vehicle.{name}", getattr(self, name))
-        check_positive("Vehicle.gravity", self.gravity)
         for name in ("body_mass", "body_inertia", "gravity"):
             if is_concrete(getattr(self, name)) and np.ndim(getattr(self, name)) != 0:
                 raise ValueError(f"Vehicle.{name} must be a scalar, got shape {np.shape(getattr(self, name))}")
-        check_nonnegative("Vehicle.body_mass", self.body_mass)
-        check_nonnegative("Vehicle.body_inertia", self.body_inertia)
+        check_ranges(self)
         if is_concrete(self.axle_offsets):
             a = np.asarray(self.axle_offsets, dtype=float)
             if a.size > 1 and not np.all(np.diff(a) < 0):

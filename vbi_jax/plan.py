@@ -21,7 +21,9 @@ from . import assembly
 from . import controllers as ctl
 from .actuator import actuator_of
 from .sensors import sensors_of
+from .bridge import fastest_modal_rate
 from .car import Car
+from .integrate import RK4_STABILITY_LIMIT
 from .irregularity import TABULATE_ABOVE, Profile, TabulatedProfile, table_spacing, tabulate
 from .params import Bridge, Vehicle
 from .rollout import Crossing
@@ -31,9 +33,6 @@ from .validate import check_int, check_positive, check_real, is_concrete, whole_
 
 VEHICLE_TYPES = (Vehicle, Car, Train)
 """What ``simulate``, ``sweep`` and ``tune`` run: one rigid body on axles, a full car, or a train of either."""
-
-RK4_STABILITY_LIMIT = 2.78
-"""ω·dt above which classical RK4 is unstable for an undamped oscillator (2√2 ≈ 2.83, with margin)."""
 
 MAX_MODES = 4096
 SMC_CONDITION_LIMIT = 1e10
@@ -154,12 +153,10 @@ def stability_frequency(vehicle, bridge: Bridge, n_modes: int, bump_stop=None) -
     and most damped motions on rigid track (:func:`vbi_jax.assembly.fastest_rate`, with ``bump_stop``
     in contact on every actuator), beam damping (concrete parameters; it runs before, and outside, any
     trace)."""
-    L, EI, mu = float(bridge.L), float(bridge.E) * float(bridge.I), float(bridge.mu)
+    concrete = Bridge(*(np.float64(getattr(bridge, f)) for f in ("L", "E", "I", "mu", "c", "zeta")))
     with np.errstate(over="ignore", invalid="ignore"):  # an overflow is reported by name (check_model)
-        omega_n = (n_modes * np.pi / L) ** 2 * np.sqrt(EI / mu)
         line = (0.0, 0.0) if bump_stop is None else (float(bump_stop.stiffness), float(bump_stop.damping))
-        rates = [omega_n, float(bridge.c) / mu + 2 * float(bridge.zeta) * omega_n,
-                 assembly.fastest_rate(vehicle, *line)]
+        rates = [float(fastest_modal_rate(concrete, n_modes)), assembly.fastest_rate(vehicle, *line)]
     return math.inf if any(math.isnan(r) for r in rates) else max(rates)
 
 
@@ -289,11 +286,16 @@ def check_span_steps(bridge: Bridge, speed, dt) -> None:
 
 def shortest_wavelength(track) -> float | None:
     """The shortest wavelength [m] among a :class:`~vbi_jax.irregularity.Profile`'s cosines of nonzero
-    amplitude (every entry of a batch); ``None`` for no track, a traced one, or a ``TabulatedProfile``
-    (a table of heights: what it resolves is its maker's choice)."""
-    if not isinstance(track, Profile) or not is_concrete((track.wavenumber, track.amplitude)):
+    amplitude, or of a ``TabulatedProfile``'s ``bandwidth`` (every entry of a batch); ``None`` for no
+    track, a traced one, or a table that states no bandwidth."""
+    if isinstance(track, TabulatedProfile):
+        if track.bandwidth is None or not is_concrete(track.bandwidth):
+            return None
+        k = np.atleast_1d(np.asarray(track.bandwidth, float))
+    elif not isinstance(track, Profile) or not is_concrete((track.wavenumber, track.amplitude)):
         return None
-    k = np.abs(np.asarray(track.wavenumber, float))[np.asarray(track.amplitude, float) != 0]
+    else:
+        k = np.abs(np.asarray(track.wavenumber, float))[np.asarray(track.amplitude, float) != 0]
     return None if k.size == 0 or not np.max(k) > 0 else float(2 * np.pi / np.max(k))
 
 
@@ -327,6 +329,8 @@ def check_track(track, batched: bool = False) -> None:
             raise ValueError("track.values must be finite")
         if is_concrete(track.spacing) and not np.all(np.asarray(track.spacing) > 0):
             raise ValueError(f"track.spacing must be > 0 [m], got {track.spacing!r}")
+        if track.bandwidth is not None:
+            check_real("track.bandwidth", track.bandwidth, lower=0.0)
         return
     if not isinstance(track, Profile):
         raise ValueError("track must be None, a vbi_jax.irregularity.Profile or TabulatedProfile, "
@@ -353,7 +357,9 @@ def prepare_track(track, span: tuple[float, float] | None, batched: bool = False
         if is_concrete((track.origin, track.spacing)) and not track.covers(lo + margin, hi - margin):
             raise ValueError(f"track: the table covers [{float(np.max(track.origin)):g}, "
                              f"{float(np.min(track.stop)):g}] m but the axles travel over [{lo:g}, {hi:g}] m; "
-                             "tabulate it over that range")
+                             "tabulate it over that range (a measured record: place it under the crossing)")
+        if not batched and is_concrete((track.origin, track.spacing)):
+            return track.window(lo, hi)  # a long record: only the nodes the axles reach go into the run
         return track
     if np.shape(track.amplitude)[-1] > TABULATE_ABOVE and is_concrete((track.wavenumber, track.start, track.stop)):
         return tabulate_batch(track, lo, hi) if batched else tabulate(track, lo, hi)
@@ -386,8 +392,9 @@ def tabulate_batch(profiles, lo: float, hi: float):
     n = np.shape(profiles.amplitude)[0]
     tables = tabulate_all([Profile(*(jnp.broadcast_to(jnp.asarray(getattr(profiles, f)), (n,) + np.shape(
         getattr(profiles, f))[1:])[i] for f in Profile._fields)) for i in range(n)], lo, hi)
+    bandwidth = max(t.bandwidth for t in tables)
     return TabulatedProfile(jnp.stack([t.values for t in tables]), np.full(n, tables[0].origin),
-                            np.full(n, tables[0].spacing))
+                            np.full(n, tables[0].spacing), np.full(n, bandwidth))
 
 
 def plan(vehicle, bridge: Bridge, controller=None, *, speed, run: Run = Run(), track=None,

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import controllers as ctl
+from .admissible import first_invalid
 from .actuator import actuator_of
 from .coupled import (actuator_extension, build_system, geometry_fast, observe, pack_geometry, point_acceleration,
                       unpack_geometry, vector_field)
@@ -292,6 +293,7 @@ def rollout(crossing: Crossing, reducer, executor: Executor = Executor()):
       numeric leaf of ``crossing`` (and the reducer's) except the step counts.
     """
     c = _one_dtype(crossing)
+    invalid = first_invalid(c)  # a traced parameter out of its range: a status code, 0 if none
     actuator = actuator_of(c.controller)
     system = build_system(c.vehicle, c.bridge, c.speed, c.n_modes, track=c.track, approach=c.approach,
                           bump_stop=actuator.bump_stop)
@@ -313,10 +315,17 @@ def rollout(crossing: Crossing, reducer, executor: Executor = Executor()):
         state, out = reducer.update(state, samples, valid, ctx)
         return (carry, state, status.merge(first_failure(samples, ks, valid))), out
 
-    start = (loop.carry0, reducer.init(ctx), Status.ok())
+    # A parameter out of range (traced, so unchecked before): the state starts NaN, so the run's outputs
+    # and any gradient through them are NaN (a factor on the initial state, not on the loop's inputs,
+    # which would cost every step).
+    poison = jnp.where(invalid == 0, 1.0, jnp.nan).astype(dtype)
+    carry0 = jax.tree_util.tree_map(lambda a: a * poison if jnp.issubdtype(a.dtype, jnp.floating) else a, loop.carry0)
+    start = (carry0, reducer.init(ctx), Status.ok())
     if loop.n_chunks == 1:
         (_, state, status), out = chunk_step(start, 0)
         outs = jax.tree_util.tree_map(lambda a: a[None], out)
     else:
         (_, state, status), outs = jax.lax.scan(chunk_step, start, jnp.arange(loop.n_chunks))
+    # a parameter out of range comes first: it made the run what it is from step 0
+    status = Status(jnp.where(invalid > 0, invalid, status.code), jnp.where(invalid > 0, 0, status.step))
     return reducer.finalize(state, outs, status, ctx)

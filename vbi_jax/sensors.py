@@ -40,8 +40,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .pytree import pytree_dataclass, static_field
-from .validate import (check_int, check_nonnegative, check_positive, check_real, check_scalar, is_concrete,
-                       whole_number)
+from .validate import (NONNEGATIVE, POSITIVE, REAL, check_int, check_positive, check_ranges, check_scalar,
+                       is_concrete, whole_number)
 
 STANDARD_GRAVITY = 9.80665
 MICRO_G = 1e-6 * STANDARD_GRAVITY
@@ -68,10 +68,10 @@ class Channel:
     bias: Any = 0.0
     quantum: Any = 0.0
 
+    RANGES = {"noise_density": NONNEGATIVE, "bias": REAL, "quantum": NONNEGATIVE}
+
     def validate(self, name: str) -> None:
-        check_nonnegative(f"{name}.noise_density", self.noise_density)
-        check_real(f"{name}.bias", self.bias)
-        check_nonnegative(f"{name}.quantum", self.quantum)
+        check_ranges(self, name)
         for field in ("noise_density", "bias", "quantum"):
             check_scalar(f"{name}.{field}", getattr(self, field), "one value for every actuator")
 
@@ -115,14 +115,15 @@ class Sensors:
     anti_alias_order: int = static_field(default=2)
     delay: int = static_field(default=1)
 
+    RANGES = {"integrator_hz": POSITIVE, "anti_alias_hz": POSITIVE}
+
     def __post_init__(self) -> None:
         for name in CHANNELS:
             channel = getattr(self, name)
             if not isinstance(channel, Channel):
                 raise ValueError(f"Sensors.{name} must be a vbi_jax.sensors.Channel, got {type(channel).__name__}")
             channel.validate(f"Sensors.{name}")
-        check_positive("Sensors.integrator_hz", self.integrator_hz)
-        check_positive("Sensors.anti_alias_hz", self.anti_alias_hz)
+        check_ranges(self)
         for field in ("integrator_hz", "anti_alias_hz", "seed"):
             check_scalar(f"Sensors.{field}", getattr(self, field))
         if is_concrete(self.seed):

@@ -44,7 +44,7 @@ from .progress import Progress
 from .reduce import Both, History
 from .rollout import FLAT, Crossing, rollout, stage_size
 from .trajectory import Trajectory, describe_status
-from .validate import check_int, check_positive
+from .validate import check_int, check_positive, check_real
 
 SWEEP_MEMORY_ELEMENTS = 1 << 25
 """Working-set bound for one chunk of a sweep (elements: 256 MiB in float64)."""
@@ -198,6 +198,7 @@ def group_by_length(n_steps, groups: int) -> list[np.ndarray]:
 def _entries(vehicle, bridge, controller, speeds, track=None):
     """Batch length and the speeds broadcast against any :class:`Batch`."""
     sizes = {x.size for x in (vehicle, bridge, controller, track) if isinstance(x, Batch)}
+    check_real("speeds", speeds)  # real numbers as given: not strings, bools or complex numbers
     speeds = np.atleast_1d(np.asarray(speeds, dtype=float))
     if speeds.ndim != 1 or speeds.size == 0:
         raise ValueError(f"speeds must be a number or a non-empty 1-D array [m/s], got shape {speeds.shape}")

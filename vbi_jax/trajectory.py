@@ -17,14 +17,16 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .admissible import status_name
 from .bridge import deflection
 from .coupled import CoupledSystem, dynamics, geometry_fast
 from .params import Bridge
 from .validate import is_concrete
 
-STATUS = ("ok", "non-finite", "out of bounds")
+STATUS = ("ok", "non-finite", "out of bounds", "invalid parameter")
 """Run status codes: a rollout that went non-finite, or left physical bounds (:data:`MAX_STROKE`,
-:data:`MAX_DEFLECTION_RATIO`)."""
+:data:`MAX_DEFLECTION_RATIO`); codes from 3 on: a traced parameter out of its range, one code per
+parameter (:data:`vbi_jax.admissible.PARAMETERS`; :func:`describe_status` names it)."""
 MAX_STROKE = 1.0
 """A suspension stroke ``|b_j − z_j|`` above this [m] is no longer a suspension: the run is out of bounds."""
 MAX_DEFLECTION_RATIO = 0.1
@@ -35,6 +37,15 @@ NO_FAILURE = jnp.iinfo(jnp.int32).max
 
 class DivergedError(RuntimeError):
     """A rollout went non-finite or left physical bounds (raised by ``simulate(..., check=True)``)."""
+
+
+class InvalidParameterError(ValueError):
+    """A traced run was given a parameter out of its range (raised by ``check=True``, ``traj.check()``)."""
+
+
+def status_kind(status) -> str:
+    """:data:`STATUS`'s entry for a status code (every parameter's code is ``"invalid parameter"``)."""
+    return STATUS[min(int(status), len(STATUS) - 1)]
 
 
 class Status(NamedTuple):
@@ -63,6 +74,9 @@ def describe_status(status, failed_step, dt) -> str:
     status, failed_step = int(status), int(failed_step)
     if status == 0:
         return "ok"
+    invalid = status_name(status)
+    if invalid is not None:
+        return invalid
     return f"{STATUS[status]} at step {failed_step} (t = {failed_step * float(dt):.6g} s)"
 
 
@@ -70,6 +84,9 @@ def raise_if_failed(status, failed_step, dt) -> None:
     """:class:`DivergedError` naming the failure, the step and its time, if ``status`` is not 0."""
     if not is_concrete(status):
         raise ValueError("check=True needs a concrete run (not under jax.jit/grad/vmap)")
+    if status_name(int(status)) is not None:
+        raise InvalidParameterError(f"the run was given an {describe_status(status, failed_step, dt)}: it ran "
+                                    "traced (under jax.grad/vmap/jit), so the constructors could not check it")
     if int(status) != 0:
         raise DivergedError(f"the rollout diverged: {describe_status(status, failed_step, dt)}; "
                             f"reduce dt, check the gains, or pass check=False to inspect the trajectory")

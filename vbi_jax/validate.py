@@ -7,10 +7,12 @@ skipped: they were checked when the concrete pytree was built.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -51,10 +53,7 @@ def check_real(name: str, value: Any, *, lower: float | None = None, upper: floa
     if not is_concrete(value):
         return
     arr = _as_array(name, value)
-    lo = "-inf" if lower is None else f"{lower:g}"
-    hi = "inf" if upper is None else f"{upper:g}"
-    closed_hi = not (upper_open or upper is None) or allow_inf
-    rng = f"{'(' if lower_open or lower is None else '['}{lo}, {hi}{']' if closed_hi else ')'}"
+    rng = str(Range(lower, upper, lower_open, upper_open, allow_inf))
     if allow_inf:
         arr = np.where(np.isposinf(arr), np.finfo(float).max, arr)
     if not np.all(np.isfinite(arr)):
@@ -63,6 +62,62 @@ def check_real(name: str, value: Any, *, lower: float | None = None, upper: floa
         raise ValueError(f"{name} must be in {rng}, got {_fmt(arr)}")
     if upper is not None and (np.any(arr >= upper) if upper_open else np.any(arr > upper)):
         raise ValueError(f"{name} must be in {rng}, got {_fmt(arr)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """An accepted interval for a real parameter (every element of it): ``lower <= value <= upper``,
+    strict where ``*_open``; ``allow_inf`` admits ``+inf`` (a limit that is explicitly absent).
+
+    One declaration serves both checks: :meth:`check` raises on concrete values before anything is
+    compiled; :meth:`holds` is its traced twin, which a rollout turns into the run status
+    ``"invalid parameter"`` (:mod:`vbi_jax.admissible`)."""
+
+    lower: float | None = None
+    upper: float | None = None
+    lower_open: bool = False
+    upper_open: bool = False
+    allow_inf: bool = False
+
+    def check(self, name: str, value: Any) -> None:
+        """``ValueError`` naming ``name``, the value and the range, unless ``value`` lies in it (concrete
+        values; tracers pass)."""
+        check_real(name, value, lower=self.lower, upper=self.upper, lower_open=self.lower_open,
+                   upper_open=self.upper_open, allow_inf=self.allow_inf)
+
+    def holds(self, value: Any):
+        """Whether every element of ``value`` lies in the range (a traced bool scalar)."""
+        x = jnp.asarray(value)
+        ok = jnp.isfinite(x) | (self.allow_inf & (x == jnp.inf))
+        if self.lower is not None:
+            ok &= (x > self.lower) if self.lower_open else (x >= self.lower)
+        if self.upper is not None:
+            ok &= (x < self.upper) if self.upper_open else (x <= self.upper)
+        return jnp.all(ok)
+
+    def __str__(self) -> str:
+        lo = "-inf" if self.lower is None else f"{self.lower:g}"
+        hi = "inf" if self.upper is None else f"{self.upper:g}"
+        closed_hi = not (self.upper_open or self.upper is None) or self.allow_inf
+        return f"{'(' if self.lower_open or self.lower is None else '['}{lo}, {hi}{']' if closed_hi else ')'}"
+
+
+REAL = Range()
+"""Any finite real number."""
+NONNEGATIVE = Range(lower=0.0)
+"""Finite and >= 0."""
+POSITIVE = Range(lower=0.0, lower_open=True)
+"""Finite and > 0."""
+
+
+def check_ranges(obj: Any, owner: str | None = None) -> None:
+    """Check every field ``obj``'s class lists in its ``RANGES`` (``{field: Range}``; ``None`` values
+    are absent options and pass), naming each ``owner.field`` (default: the class's name)."""
+    owner = type(obj).__name__ if owner is None else owner
+    for field, accepted in type(obj).RANGES.items():
+        value = getattr(obj, field)
+        if value is not None:
+            accepted.check(f"{owner}.{field}", value)
 
 
 def check_scalar(name: str, value: Any, what: str = "a scalar") -> None:

@@ -138,7 +138,7 @@ def write(out: str | Path = "results/control", quick: bool = False) -> list[Path
     """Design, tune, evaluate and write ``out/summary.json``, ``controllers.csv``, ``pareto_force.png``,
     ``pareto_stroke.png`` and ``README.md``.  ``quick``: dt = 5e-4 s, one speed and track per set, two
     tuning iterations — a smoke test of the pipeline, not the published numbers."""
-    out = io.ensure_dir(out)
+    files = io.Staged(out)
     started = time.perf_counter()
     dt = 5e-4 if quick else 1e-4
     steps = 2 if quick else 40
@@ -172,22 +172,21 @@ def write(out: str | Path = "results/control", quick: bool = False) -> list[Path
                                  for c in ((2e4,) if quick else SKYHOOK_SWEEP)]}
     records = {n: tuning_record(r) for n, r in tuned.items()}
     checks = _checks(rows, records)
-    paths = [io.save_figure(_pareto(rows, fronts, "rms_force", "RMS actuator force [N]"), out / "pareto_force.png"),
-             io.save_figure(_pareto(rows, fronts, "max_stroke", "peak suspension stroke [m]"), out / "pareto_stroke.png")]
+    files.figure(_pareto(rows, fronts, "rms_force", "RMS actuator force [N]"), "pareto_force.png")
+    files.figure(_pareto(rows, fronts, "max_stroke", "peak suspension stroke [m]"), "pareto_stroke.png")
     plots.plt.close("all")
     header = ["controller", "set"] + list(COLUMNS) + ["feasible"]
-    paths.append(io.write_csv(out / "controllers.csv", header,
-                              [[n, k] + [rows[n][k][c] for c in COLUMNS] + [rows[n][k]["feasible"]]
-                               for n in rows for k in ("training", "validation")]))
+    files.csv("controllers.csv", header, [[n, k] + [rows[n][k][c] for c in COLUMNS] + [rows[n][k]["feasible"]]
+                                          for n in rows for k in ("training", "validation")])
     summary = {"controllers": rows, "tuning": records, "fronts": {k: [[w, f] for w, f in v] for k, v in fronts.items()},
                "checks": checks, "quick": quick, "wall_time_s": time.perf_counter() - started,
                "settings": {"actuator": tuning.result.hardware_json(ACTUATOR, sensors, len(TRAIN_NOISE)),
                             "force_limit_N": ACTUATOR.force_limit, "tau_s": ACTUATOR.tau, "period_s": ACTUATOR.period,
                             "constraints": CONSTRAINTS, "objective": OBJECTIVE, "dt_s": dt, "approach_m": APPROACH},
                "provenance": io.provenance(dt=dt, quick=quick)}
-    paths.append(io.write_json(out / "summary.json", summary))
-    paths.append(io.write_text_atomic(out / "README.md", _readme(rows, records, checks, dt, quick)))
-    return paths
+    files.json("summary.json", summary)
+    files.text("README.md", _readme(rows, records, checks, dt, quick))
+    return files.commit()
 
 
 def _checks(rows: dict, records: dict) -> list[dict]:

@@ -263,26 +263,23 @@ def write(out: str | Path = "results/paper", quick: bool = False, search: dict |
     ``quick`` uses dt = 4e-4 s (a smoke test of the pipeline, not the published numbers).
     ``search``: the result of :func:`search_smc_gains` to describe in the README (optional).
     """
-    out = io.ensure_dir(out)
+    files = io.Staged(out)
     dt = 4e-4 if quick else 1e-4
     veh, br = paper_bogie(), paper_bridge()
     trajs = run_cases(dt=dt)
     window = crossing_window(veh, br, SPEED)
     ours = {name: summary(tr) for name, tr in trajs.items()}
-    paths = []
-    paths.append(io.save_figure(_fig_mode_shapes(br), out / "fig03_mode_shapes.png"))
-    paths.append(io.save_figure(_fig_body(trajs), out / "fig07_body_response.png"))
-    paths.append(io.save_figure(_fig_midspan(trajs), out / "fig08_midspan.png"))
-    paths.append(io.save_figure(_fig_forces(trajs), out / "fig09_control_forces.png"))
+    files.figure(_fig_mode_shapes(br), "fig03_mode_shapes.png")
+    files.figure(_fig_body(trajs), "fig07_body_response.png")
+    files.figure(_fig_midspan(trajs), "fig08_midspan.png")
+    files.figure(_fig_forces(trajs), "fig09_control_forces.png")
     sweep_dt = 4e-4 if quick else 1e-4
     sweeps = run_speed_sweeps(dt=sweep_dt, step_kmh=36.0 if quick else 3.6, groups=1 if quick else 4)
     spread = float(veh.spread)
-    paths.append(io.save_figure(_fig_speed(sweeps, ("max_body_disp", "max_body_acc"),
-                                           "Effect of speed on the bogie body (paper Fig. 10)", br, spread),
-                                out / "fig10_speed_body.png"))
-    paths.append(io.save_figure(_fig_speed(sweeps, ("max_midspan",),
-                                           "Effect of speed on the midspan deflection (paper Fig. 11)", br, spread),
-                                out / "fig11_speed_midspan.png"))
+    files.figure(_fig_speed(sweeps, ("max_body_disp", "max_body_acc"), "Effect of speed on the bogie body (paper Fig. 10)",
+                            br, spread), "fig10_speed_body.png")
+    files.figure(_fig_speed(sweeps, ("max_midspan",), "Effect of speed on the midspan deflection (paper Fig. 11)", br,
+                            spread), "fig11_speed_midspan.png")
     plots.plt.close("all")
     kmh = np.asarray(sweeps["passive"].speed) * 3.6
     sweep_header = ["speed_kmh"] + [f"{case}_{q}" for case in CASES for q in
@@ -290,33 +287,30 @@ def write(out: str | Path = "results/paper", quick: bool = False, search: dict |
     sweep_cols = [kmh] + [np.asarray(a) for case in CASES for a in
                           (sweeps[case].max_body_disp, sweeps[case].max_body_acc, sweeps[case].max_midspan,
                            sweeps[case].max_force[:, 0])]
-    paths.append(io.write_csv(out / "sweep.csv", sweep_header, np.column_stack(sweep_cols).tolist()))
+    files.csv("sweep.csv", sweep_header, np.column_stack(sweep_cols).tolist())
     sweep_rows = sweep_comparison(sweeps)
-    paths.append(_write_table2(out / "table2.csv", veh, br))
+    files.csv("table2.csv", *_table2(veh, br))
     table3 = table3_rows(trajs, window)
-    paths.append(io.write_csv(out / "table3.csv", list(table3[0].keys()),
-                              [[("" if v is None else v) for v in r.values()] for r in table3]))
+    files.csv("table3.csv", list(table3[0].keys()), [[("" if v is None else v) for v in r.values()] for r in table3])
     alpha, k = float(controllers()["smc"].alpha), float(controllers()["smc"].k)
     smc_note = _smc_note(ours["smc"], alpha, k, search)
-    io.write_json(out / "summary.json", {"summary": ours, "paper": PAPER, "table3": table3,
-                                         "smc_gains": {"alpha": alpha, "k": k, "boundary": "sign"},
-                                         "smc_search": search, "sweep_comparison": sweep_rows,
-                                         "provenance": io.provenance(dt=dt, speed=SPEED, n_modes=4,
-                                                                     pid_gains=PAPER_PID_GAINS)})
-    paths.append(out / "summary.json")
-    paths.append(io.write_text_atomic(out / "README.md", _readme(ours, table3, smc_note, dt, sweep_rows, sweep_dt)))
-    return paths
+    files.json("summary.json", {"summary": ours, "paper": PAPER, "table3": table3,
+                                "smc_gains": {"alpha": alpha, "k": k, "boundary": "sign"},
+                                "smc_search": search, "sweep_comparison": sweep_rows,
+                                "provenance": io.provenance(dt=dt, speed=SPEED, n_modes=4, pid_gains=PAPER_PID_GAINS)})
+    files.text("README.md", _readme(ours, table3, smc_note, dt, sweep_rows, sweep_dt))
+    return files.commit()
 
 
-def _write_table2(path, veh, br) -> Path:
-    """Table 2: the modes' frequencies, the paper's d·ω column and the f·d/i resonance speeds."""
+def _table2(veh, br) -> tuple[list, list]:
+    """Table 2 (header, rows): the modes' frequencies, the paper's d·ω column and the f·d/i resonance speeds."""
     omega = np.asarray(natural_frequencies(br, 5))
     cs = critical_speeds(br, float(veh.spread), n_modes=5, n_harmonics=3)
     header = ["mode", "omega_rad_s", "f_hz", "paper_omega_rad_s", "paper_critical_kmh", "d_omega_kmh",
               "resonance_i1_kmh", "resonance_i2_kmh", "resonance_i3_kmh"]
     rows = [[i + 1, omega[i], omega[i] / (2 * np.pi), PAPER_TABLE2["omega"][i], PAPER_TABLE2["critical_kmh"][i],
              float(cs.paper[i]) * 3.6, *(float(v) * 3.6 for v in np.asarray(cs.resonance)[i])] for i in range(5)]
-    return io.write_csv(path, header, rows)
+    return header, rows
 
 
 def table3_rows(trajs: dict, window) -> list[dict]:

@@ -122,7 +122,7 @@ def write(out: str | Path = "results/rough_track", quick: bool = False) -> list[
     """Tune, evaluate and write ``out/summary.json``, ``comfort.csv``, ``comfort.png``, ``profile.png``
     and ``README.md``.  ``quick``: dt = 4e-4 s, 4 evaluation samples, 1 training sample, two tuning
     iterations — a smoke test of the pipeline, not the published numbers."""
-    out = io.ensure_dir(out)
+    files = io.Staged(out)
     veh, br = vj.paper_bogie(), vj.paper_bridge()
     dt = 4e-4 if quick else 1e-4
     n_eval = 4 if quick else EVAL_SAMPLES
@@ -135,8 +135,8 @@ def write(out: str | Path = "results/rough_track", quick: bool = False) -> list[
         rows[name] = {"rough": ens.stats, "smooth": _smooth_metrics(veh, br, c, dt),
                       "labels": mc.comfort_labels(ens.stats)}
         settings = ens.settings
-    paths = [io.save_figure(_figure(rows), out / "comfort.png"),
-             io.save_figure(_profile_figure(ir.sample(seed=0, **SPECTRUM)), out / "profile.png")]
+    files.figure(_figure(rows), "comfort.png")
+    files.figure(_profile_figure(ir.sample(seed=0, **SPECTRUM)), "profile.png")
     plots.plt.close("all")
     header = ["controller", "track"] + [f"{c}_{s}" for c in COLUMNS for s in ("mean", "std", "p5", "p95")]
     csv_rows = []
@@ -145,14 +145,14 @@ def write(out: str | Path = "results/rough_track", quick: bool = False) -> list[
                                                  for c in COLUMNS], []))
         csv_rows.append([name, "german_low"] + sum([[row["rough"][c][k] for k in ("mean", "std", "p5", "p95")]
                                                      for c in COLUMNS], []))
-    paths.append(io.write_csv(out / "comfort.csv", header, csv_rows))
+    files.csv("comfort.csv", header, csv_rows)
     summary = {"controllers": rows, "tuning": tuned, "settings": settings, "quick": quick,
                "wall_time_s": time.perf_counter() - started,
                "provenance": io.provenance(dt=dt, speed=SPEED, approach=APPROACH, eval_samples=n_eval,
                                            train_seed=TRAIN_SEED, force_limit=FORCE_LIMIT, tau=TAU, quick=quick)}
-    paths.append(io.write_json(out / "summary.json", summary))
-    paths.append(io.write_text_atomic(out / "README.md", _readme(rows, tuned, settings, dt, quick, n_eval)))
-    return paths
+    files.json("summary.json", summary)
+    files.text("README.md", _readme(rows, tuned, settings, dt, quick, n_eval))
+    return files.commit()
 
 
 def _readme(rows, tuned, settings, dt, quick, n_eval) -> str:

@@ -178,7 +178,7 @@ def write(out: str | Path = "results/train", quick: bool = False) -> list[Path]:
     ``deck.png``, ``cars.png``, ``summary.json`` and ``README.md``.  ``quick``: dt = 5e-4 s, a
     two-car train, 64-component tracks, three speeds and one tuning iteration at one speed — a smoke
     test of the pipeline, not the published numbers."""
-    out = io.ensure_dir(out)
+    files = io.Staged(out)
     bridge = vj.zeng2014_bridge(ZETA)
     formation = "MT" if quick else FORMATION
     dt = 5e-4 if quick else DT
@@ -201,7 +201,8 @@ def write(out: str | Path = "results/train", quick: bool = False) -> list[Path]:
         if np.any(res.status != 0):
             raise RuntimeError(f"train study: a crossing of {name} failed: {res.failures()}")
     deck, cars = _figures(kmh, results, bridge, formation)
-    paths = [io.save_figure(deck, out / "deck.png"), io.save_figure(cars, out / "cars.png")]
+    files.figure(deck, "deck.png")
+    files.figure(cars, "cars.png")
     plots.plt.close("all")
     header = ["speed_kmh", "max_midspan_mm", "max_deck_acc_m_s2"] + [f"{n}_{m}" for n in results for m in FIELDS]
     rows = []
@@ -210,11 +211,11 @@ def write(out: str | Path = "results/train", quick: bool = False) -> list[Path]:
         for res in results.values():
             row += [figure_at(res, f, i) for f in FIELDS]
         rows.append(row)
-    paths.append(io.write_csv(out / "speed.csv", header, rows))
+    files.csv("speed.csv", header, rows)
     summary = _summary(kmh, results, info, bridge, dt, formation, quick, time.perf_counter() - started, tune_kmh)
-    paths.append(io.write_json(out / "summary.json", summary))
-    paths.append(io.write_text_atomic(out / "README.md", _readme(summary)))
-    return paths
+    files.json("summary.json", summary)
+    files.text("README.md", _readme(summary))
+    return files.commit()
 
 
 def _summary(kmh, results, info, bridge, dt, formation, quick, wall, tune_kmh) -> dict:

@@ -95,7 +95,7 @@ def write(out: str | Path = "results/tuning", quick: bool = False) -> list[Path]
     ``summary.json``, ``README.md``).  ``quick``: dt = 4e-4 s, two iterations, only the cases in
     ``QUICK_CASES``, two robust speeds and two Pareto limits — a smoke test of the pipeline (one
     case per controller kind and per problem shape), not the published numbers."""
-    out = io.ensure_dir(out)
+    files = io.Staged(out)
     veh, br = vj.paper_bogie(), vj.paper_bridge()
     dt = 4e-4 if quick else 1e-4
     optimizer = tuning.Optimizer(max_steps=2 if quick else 50)
@@ -103,15 +103,15 @@ def write(out: str | Path = "results/tuning", quick: bool = False) -> list[Path]
     paper_run = vj.summary(vj.simulate(veh, br, vj.paper_pid(), speed=SPEED, run=vj.Run(dt=dt)))
     smc_run = vj.summary(vj.simulate(veh, br, vj.paper_smc(), speed=SPEED, run=vj.Run(dt=dt)))
     paper_limit = max(paper_run["max_force"])
-    paths, rows, tuned = [], [], {}
+    rows, tuned = [], {}
     for case in cases(paper_limit, quick):
         if quick and case.name not in QUICK_CASES:
             continue
         controller = case.controller or tuned["pid_paper_limit"]
         speeds = SPEED if case.speeds_kmh is None else np.asarray(case.speeds_kmh) / 3.6
         r = tuning.tune(veh, br, controller, speeds=speeds, run=vj.Run(dt=dt, window=case.window), optimizer=optimizer)
-        paths.extend(report.write_tune(r, out / case.name, veh, br, label=f"tuned ({case.name})",
-                                       reference=vj.paper_pid() if not isinstance(controller, vj.PID) else None))
+        files.include(report.tune_set(r, out / case.name, veh, br, label=f"tuned ({case.name})",
+                                      reference=vj.paper_pid() if not isinstance(controller, vj.PID) else None), case.name)
         rows.append(_row(case.name, r, case.note))
         tuned[case.name] = r.controller
 
@@ -120,17 +120,16 @@ def write(out: str | Path = "results/tuning", quick: bool = False) -> list[Path]
                           optimizer=optimizer)
     ref = {"paper PID (unlimited)": (paper_limit, paper_run["rms_body_acc"], plots.colour("passive")),
            "paper SMC, sign (unlimited)": (max(smc_run["max_force"]), smc_run["rms_body_acc"], plots.colour("smc"))}
-    paths.append(io.save_figure(report.pareto_figure(front, ref, "Tuned PID at 300 km/h: RMS body acceleration "
-                                                                 "against peak actuator force"),
-                                out / "pareto.png"))
+    files.figure(report.pareto_figure(front, ref, "Tuned PID at 300 km/h: RMS body acceleration against peak "
+                                                  "actuator force"), "pareto.png")
     plots.plt.close("all")
     summary = {"cases": rows, "pareto": front.to_json(), "paper_pid_max_force_N": paper_limit,
                "reference_points": {k: list(v[:2]) for k, v in ref.items()},
                "wall_time_s": time.perf_counter() - started,
                "provenance": io.provenance(dt=dt, speed=SPEED, quick=quick, pid_gains=PAPER_PID_GAINS)}
-    paths.append(io.write_json(out / "summary.json", summary))
-    paths.append(io.write_text_atomic(out / "README.md", _readme(rows, front, ref, dt, quick)))
-    return paths
+    files.json("summary.json", summary)
+    files.text("README.md", _readme(rows, front, ref, dt, quick))
+    return files.commit()
 
 
 def _readme(rows, front, ref, dt, quick) -> str:

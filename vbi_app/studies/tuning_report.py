@@ -100,13 +100,19 @@ def gains_text(controller, names) -> str:
 
 def write_tune(result, out, vehicle, bridge, *, reference=None, label: str = "tuned",
                extra: dict | None = None) -> list[Path]:
-    """Write ``tune.json``, ``convergence.png``, ``body_acc.png`` (at the first speed) and, for several
-    speeds, ``sweep.csv``/``sweep.png`` (start, tuned and ``reference`` gains against speed) to ``out``."""
-    out = io.ensure_dir(out)
+    """Write :func:`tune_set` to ``out``, whole (:class:`vbi_jax.io.Staged`); returns the paths."""
+    return tune_set(result, out, vehicle, bridge, reference=reference, label=label, extra=extra).commit()
+
+
+def tune_set(result, out, vehicle, bridge, *, reference=None, label: str = "tuned",
+             extra: dict | None = None) -> io.Staged:
+    """``tune.json``, ``convergence.png``, ``body_acc.png`` (at the first speed) and, for several
+    speeds, ``sweep.csv``/``sweep.png`` (start, tuned and ``reference`` gains against speed), staged
+    for ``out``."""
+    files = io.Staged(out)
     settings = result.settings
     s = settings.to_json()
     speed = s["speeds_m_s"][0]
-    paths = []
     run = settings.run.replace(window="record")  # the figures and the first speed's summary: the whole record
     before, after = (vj.simulate(vehicle, bridge, c, speed=speed, run=run) for c in (result.start, result.controller))
     payload = result.to_json()
@@ -115,10 +121,10 @@ def write_tune(result, out, vehicle, bridge, *, reference=None, label: str = "tu
         payload.update(extra)
     payload["provenance"] = io.provenance(**{k: s[k] for k in ("objective", "force_limit_N", "tau_s", "period_s",
                                                                 "optimizer", "dt_s", "n_modes")})
-    paths.append(io.write_json(out / "tune.json", payload))
-    paths.append(io.save_figure(convergence_figure(result), out / "convergence.png"))
-    paths.append(io.save_figure(body_figure(before, after, f"{type(result.controller).__name__} at "
-                                            f"{speed * 3.6:g} km/h: start vs tuned gains"), out / "body_acc.png"))
+    files.json("tune.json", payload)
+    files.figure(convergence_figure(result), "convergence.png")
+    files.figure(body_figure(before, after, f"{type(result.controller).__name__} at {speed * 3.6:g} km/h: start vs "
+                             "tuned gains"), "body_acc.png")
     if len(s["speeds_m_s"]) > 1:
         speeds = np.asarray(s["speeds_m_s"])
         kmh = speeds * 3.6
@@ -130,8 +136,7 @@ def write_tune(result, out, vehicle, bridge, *, reference=None, label: str = "tu
         header = ["speed_kmh"] + [f"{n.replace(' ', '_')}_{q}" for n in curves for q in ("rms_body_acc_m_s2", "max_force_N")]
         cols = [kmh] + [a for res, _ in curves.values() for a in (np.asarray(res.rms_body_acc),
                                                                   np.asarray(res.max_force).max(axis=1))]
-        paths.append(io.write_csv(out / "sweep.csv", header, np.column_stack(cols).tolist()))
-        paths.append(io.save_figure(sweep_figure(kmh, curves, f"{label} over {len(speeds)} speeds"),
-                                    out / "sweep.png"))
+        files.csv("sweep.csv", header, np.column_stack(cols).tolist())
+        files.figure(sweep_figure(kmh, curves, f"{label} over {len(speeds)} speeds"), "sweep.png")
     plt.close("all")
-    return paths
+    return files
