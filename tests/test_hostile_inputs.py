@@ -199,6 +199,9 @@ MORE_API = [
         BOGIE, BRIDGE, speed=80.0, track=vj.irregularity.from_samples(
             -10 + 0.01 * np.arange(20000), 1e-6 * np.random.default_rng(0).standard_normal(20000))),
      "shortest wavelength"),
+    ("dtype = int32", lambda: vj.simulate(BOGIE, BRIDGE, speed=80.0, dtype=jnp.int32), "dtype"),
+    ("dtype as a word", lambda: vj.simulate(BOGIE, BRIDGE, speed=80.0, dtype="double precision"), "dtype"),
+    ("2.7 forces", lambda: vj.force_train(1e5, 2.7, 10.0), "force_train n"),
     ("a table with a NaN node", lambda: vj.plan(BOGIE, BRIDGE, speed=20.0, track=vj.irregularity.TabulatedProfile(
         np.full((10, 4), np.nan), -10.0, 10.0)), "track.values"),
 ]
@@ -259,7 +262,7 @@ TRACED = [
     ("a NaN rail amplitude", "amplitude", np.nan, "track"),
     ("a negative noise density", "noise", -1.0, "Channel.noise_density"),
     ("a negative integrator corner", "integrator_hz", -0.2, "Sensors.integrator_hz"),
-    ("a Young's modulus that puts dt 3x past RK4's limit", "E", 2.07e11 * 4e8, "dt"),
+    ("a Young's modulus that puts dt 3x past RK4's limit", "E", 2.07e11 * 1.3e6, "dt"),  # ω₂·dt = 8.4
 ]
 
 

@@ -62,6 +62,13 @@ def simulate(vehicle, bridge, controller=None, *, speed, run: Run = Run(), track
       ValueError: bad input, naming the parameter and the accepted range, before anything is compiled.
     """
     controller = ctl.Passive() if controller is None else controller
+    if dtype is not None:
+        try:
+            floating = jnp.issubdtype(jnp.dtype(dtype), jnp.floating)
+        except TypeError:
+            floating = False
+        if not floating:
+            raise ValueError(f"dtype must be a floating dtype (jnp.float32, jnp.float64) or None, got {dtype!r}")
     crossing = plan(vehicle, bridge, controller, speed=speed, run=run, track=track, initial_body=initial_body)
     check_positive("max_bytes", max_bytes)
     need = history_bytes(crossing)

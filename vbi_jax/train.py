@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .pytree import pytree_dataclass
-from .validate import check_real, is_concrete
+from .validate import check_int, check_real, is_concrete
 from .car import ZENG2014_CAR_LENGTH, Car, zeng2014_motor_car, zeng2014_trailer_car
 from .params import Vehicle, moving_force
 
@@ -159,7 +159,8 @@ def train(vehicles: Sequence, spacing: Any = None, *, positions: Any = None) -> 
 def force_train(load: float, n: int, spacing: float) -> Train:
     """``n`` equal moving forces ``load`` [N] at ``spacing`` [m]: the classical train-resonance benchmark
     (resonance at ``v = f_j·spacing/i``)."""
-    return train([moving_force(load)] * int(n), spacing=spacing)
+    n = check_int("force_train n (the number of forces)", n, lower=1, upper=10_000)
+    return train([moving_force(load)] * n, spacing=spacing)
 
 
 CRH2_FORMATION = "TMMTTMMT"

@@ -142,10 +142,12 @@ def check_int(name: str, value: Any, *, lower: int, upper: int | None = None) ->
         if isinstance(value, float) and math.isfinite(value) and value == int(value):
             value = int(value)
         else:
-            raise ValueError(f"{name} must be an integer in [{lower}, {upper if upper is not None else 'inf'}), got {value!r}")
+            raise ValueError(f"{name} must be an integer in [{lower}, {upper if upper is not None else 'inf'}"
+                             f"{']' if upper is not None else ')'}, got {value!r}")
     value = int(value)
     if value < lower or (upper is not None and value > upper):
-        raise ValueError(f"{name} must be an integer in [{lower}, {upper if upper is not None else 'inf'}], got {value}")
+        raise ValueError(f"{name} must be an integer in [{lower}, {upper if upper is not None else 'inf'}"
+                         f"{']' if upper is not None else ')'}, got {value}")
     return value
 
 
