@@ -60,7 +60,9 @@ def test_real_numbers_of_any_numeric_type_are_accepted(value):
 
 def test_a_time_history_past_the_memory_budget_is_refused_before_compiling():
     # duration = 1e6 s used to pass validation and abort the process with std::bad_alloc
-    with pytest.raises(ValueError, match=r"10000000000 steps needs about 6\.4e\+03 GB, over max_bytes = 8 GB"):
+    with pytest.raises(ValueError, match=r"1000000000 steps needs about 640 GB, over max_bytes = 8 GB"):
+        vj.simulate(BOGIE, BRIDGE, vj.paper_pid(), speed=80.0, run=vj.Run(duration=1e5))
+    with pytest.raises(ValueError, match=r"is 1e\+10 steps, more than the 2147483646 a rollout counts"):
         vj.simulate(BOGIE, BRIDGE, vj.paper_pid(), speed=80.0, run=vj.Run(duration=1e6))
     with pytest.raises(ValueError, match="max_bytes = 0.001 GB"):
         vj.simulate(BOGIE, BRIDGE, speed=80.0, run=vj.Run(dt=1e-3, duration=2.0), max_bytes=1e6)
@@ -74,8 +76,25 @@ def test_a_time_history_past_the_memory_budget_is_refused_before_compiling():
         assert actual <= importlib.import_module("vbi_jax.simulate").history_bytes(crossing) <= 1.5 * actual
 
 
+def test_a_sweep_or_a_tuning_past_its_step_budget_is_refused_before_compiling():
+    import tuning
+
+    long = vj.Run(dt=1e-4, duration=1e5)
+    with pytest.raises(ValueError, match=r"the sweep of 3 entries needs 3e\+09 steps in all, over max_steps = 1e\+09"):
+        vj.sweep(BOGIE, BRIDGE, vj.paper_pid(), [60.0, 70.0, 80.0], run=long, progress=False)
+    with pytest.raises(ValueError, match=r"time histories need about .* GB, over max_bytes = 0\.001 GB"):
+        vj.sweep(BOGIE, BRIDGE, vj.paper_pid(), [60.0, 80.0], run=vj.Run(dt=1e-3, duration=5.0), histories=True,
+                 max_bytes=1e6, progress=False)
+    with pytest.raises(ValueError, match="max_steps = 100"):
+        vj.sweep(BOGIE, BRIDGE, vj.paper_pid(), [80.0], run=vj.Run(dt=1e-3, duration=1.0), max_steps=100,
+                 progress=False)
+    with pytest.raises(ValueError, match="one evaluation of the tuning problem"):
+        tuning.tune(BOGIE, BRIDGE, vj.paper_pid(vj.Actuator(force_limit=1e3)), speeds=[70.0, 80.0], run=long)
+
+
 @pytest.mark.parametrize("args, needle", [
-    (["simulate", "--duration", "1e6"], "needs about"),                 # used to hang the command line
+    (["simulate", "--duration", "1e6"], "a rollout counts (int32)"),    # used to hang the command line
+    (["simulate", "--duration", "1e4"], "needs about"),
     (["sweep", "--step-kmh", "1e-7"], "over 100000: use a larger step"),  # used to allocate 33 GB
     (["simulate", "--speed-kmh", "nan"], "--speed-kmh"),
 ])

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 import vbi_jax as vj
-from vbi_jax.plan import (check_model, check_span_steps, check_track, check_track_resolution, check_window_samples,
+from vbi_jax.plan import (STEP_BUDGET, check_budget, check_model, check_span_steps, check_track, check_track_resolution, check_window_samples,
                           default_duration, steps_for, tabulate_all, travelled_range, window_interval)
 from vbi_jax.rollout import Crossing, Executor, rollout
 from vbi_jax.sweep import group_by_length
@@ -130,6 +130,8 @@ def make_entries(scenarios, controller, speeds, run: vj.Run, tracks=None, seeds=
         ranges = [travelled_range(e.vehicle, e.speed, e.n_steps, run.dt, run.approach) for e in entries]
         tables = tabulate_all(tracks, min(r[0] for r in ranges), max(r[1] for r in ranges))
         entries = [e._replace(track=tables[e.track_index]) for e in entries]
+    check_budget(f"one evaluation of the tuning problem ({len(entries)} crossings)",
+                 float(sum(e.n_steps for e in entries)), STEP_BUDGET)
     return entries, every
 
 

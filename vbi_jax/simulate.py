@@ -7,7 +7,7 @@ from typing import Any
 import jax.numpy as jnp
 
 from . import controllers as ctl
-from .plan import Run, plan
+from .plan import HISTORY_BUDGET, Run, plan, sample_bytes
 from .pytree import replace
 from .reduce import History
 from .rollout import Executor, cast_floats, rollout
@@ -15,17 +15,10 @@ from .trajectory import Trajectory, raise_if_failed
 from .validate import check_positive
 
 
-HISTORY_BUDGET = 8e9
-"""[bytes] the largest time history :func:`simulate` keeps by default (its ``max_bytes``)."""
-
-
 def history_bytes(crossing) -> float:
-    """An upper bound [bytes] on the time history of ``crossing`` kept by :class:`~vbi_jax.History`: per
-    sample, 8 bytes × (8 per body DOF, axle and actuator, 4 per mode, 16); within 1.4× of the actual for
-    the bogie and the 32-axle train."""
-    v = crossing.vehicle
-    per_sample = 8 * (v.n_dofs + v.n_axles + v.n_actuators) + 4 * crossing.n_modes + 16
-    return 8.0 * per_sample * crossing.n_steps
+    """An upper bound [bytes] on the time history of ``crossing`` kept by :class:`~vbi_jax.History`
+    (:func:`vbi_jax.plan.sample_bytes` per sample)."""
+    return sample_bytes(crossing.vehicle, crossing.n_modes) * crossing.n_steps
 
 
 def simulate(vehicle, bridge, controller=None, *, speed, run: Run = Run(), track=None, initial_body=None,

@@ -38,8 +38,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import controllers as ctl
 from .metrics import PEAKS, SUMMARY, Metrics
-from .plan import (Run, check_model, check_span_steps, check_track_resolution, check_window_samples, default_duration,
-                   prepare_track, steps_for, travelled_range, window_interval)
+from .plan import (HISTORY_BUDGET, STEP_BUDGET, Run, check_budget, check_model, check_span_steps, check_track_resolution, check_window_samples, default_duration,
+                   prepare_track, sample_bytes, steps_for, travelled_range, window_interval)
 from .progress import Progress
 from .reduce import Both, History
 from .rollout import FLAT, Crossing, rollout, stage_size
@@ -285,7 +285,7 @@ def _chunk_steps(vehicle, n_modes: int, rail: bool, n_steps: int, b_size: int) -
 
 def sweep(vehicle, bridge, controller=None, speeds=None, *, run: Run = Run(), track=None, histories: bool = False,
           groups: int | None = None, batch_size: int | None = None, progress: bool | None = None,
-          devices=None) -> SweepResult:
+          devices=None, max_steps: float = STEP_BUDGET, max_bytes: float = HISTORY_BUDGET) -> SweepResult:
     """One rollout per entry under ``jax.vmap``; see the module docstring for the time grid.
 
     Args:
@@ -302,6 +302,9 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, run: Run = Run(), tr
       batch_size: entries per compiled chunk (default: all, up to 256); memory only.
       progress: ``True``/``False`` force the progress line on/off; ``None`` shows it after 2 s.
       devices: devices to shard the batch over (default ``jax.devices()``); one device = no sharding.
+      max_steps: the most entry-steps the sweep may run (default :data:`vbi_jax.plan.STEP_BUDGET`);
+        ``max_bytes``: the most memory [bytes] its time histories may take with ``histories``
+        (default :data:`vbi_jax.plan.HISTORY_BUDGET`).  Past either, a ``ValueError`` before compiling.
 
     Returns:
       A :class:`SweepResult` (numpy arrays, entries in input order).
@@ -313,6 +316,9 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, run: Run = Run(), tr
         raise ValueError(f"run must be a vbi_jax.Run, got {type(run).__name__}")
     p = plan_entries(vehicle, bridge, controller, speeds, run, track)
     n = p.speeds.size
+    check_budget(f"the sweep of {n} entries", float(np.sum(p.n_valid)), max_steps,
+                 n * float(np.max(p.n_valid)) * max(sample_bytes(_item(vehicle, i), run.n_modes) for i in range(n))
+                 if histories else 0.0, max_bytes)
     if groups is None:  # with histories every group runs the longest entry's steps: one group is enough
         groups = 1 if histories else default_groups(n)
     groups = check_int("groups", groups, lower=1)
