@@ -119,7 +119,7 @@ def test_tune_the_realistic_problem_prints_training_and_validation(tmp_path, cap
     (["tune", "--holdout-speeds-kmh", "-3"], "--holdout-speeds-kmh"),
     (["tune", "--force-limit", "0"], "--force-limit"),
     (["tune", "--actuator-tau", "-0.1"], "tau"),
-    (["tune", "--max-steps", "0"], "max_steps"),
+    (["tune", "--max-steps", "0"], "--max-steps"),
     (["tune", "--speed-kmh", "0"], "--speed-kmh"),
     (["tune", "--speeds-kmh", "100", "-3"], "--speeds-kmh"),
     (["tune", "--robust", "--speeds-kmh", "100"], "--robust"),

@@ -311,16 +311,20 @@ def test_a_gradient_at_an_invalid_traced_parameter_is_nan_and_check_raises():
 
 
 # --- class 3: a measured profile of realistic length runs in bounded memory ---
-def test_a_ten_kilometre_profile_at_one_centimetre_runs_a_crossing_in_under_2_gb(tmp_path):
+@pytest.mark.parametrize("samples", [
+    100_001,  # 1 km at 1 cm, in the default run
+    pytest.param(1_000_001, marks=pytest.mark.slow),  # 10 km at 1 cm: issue 19's case (0.78 GB here)
+])
+def test_a_long_measured_profile_at_one_centimetre_runs_a_crossing_in_under_2_gb(samples):
     import subprocess
     import sys
     import textwrap
 
-    script = textwrap.dedent("""
+    script = textwrap.dedent(f"""
         import math, resource, jax, numpy as np
         jax.config.update("jax_enable_x64", True)
         import vbi_jax as vj
-        x = -100.0 + 0.01 * np.arange(1_000_001)  # 10 km at 1 cm: 10^6 samples
+        x = -100.0 + 0.01 * np.arange({samples})  # 1 cm samples
         r = np.cumsum(np.random.default_rng(1).standard_normal(x.size)) * 2e-6
         table = vj.irregularity.from_samples(x, r, max_wavenumber=2 * math.pi / 0.1)
         tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speed=80.0, track=table,

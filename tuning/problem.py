@@ -25,7 +25,8 @@ import jax
 import jax.numpy as jnp
 
 import vbi_jax as vj
-from vbi_jax.plan import (STEP_BUDGET, check_budget, check_model, check_span_steps, check_track, check_track_resolution, check_window_samples,
+from vbi_jax.budget import STEP_BUDGET, check_budget
+from vbi_jax.plan import (check_model, check_span_steps, check_track, check_track_resolution, check_window_samples,
                           default_duration, steps_for, tabulate_all, travelled_range, window_interval)
 from vbi_jax.rollout import Crossing, Executor, rollout
 from vbi_jax.sweep import group_by_length

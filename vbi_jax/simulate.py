@@ -7,7 +7,8 @@ from typing import Any
 import jax.numpy as jnp
 
 from . import controllers as ctl
-from .plan import HISTORY_BUDGET, Run, plan, sample_bytes
+from .budget import HISTORY_BUDGET, sample_bytes
+from .plan import Run, plan
 from .pytree import replace
 from .reduce import History
 from .rollout import Executor, cast_floats, rollout
@@ -17,7 +18,7 @@ from .validate import check_positive
 
 def history_bytes(crossing) -> float:
     """An upper bound [bytes] on the time history of ``crossing`` kept by :class:`~vbi_jax.History`
-    (:func:`vbi_jax.plan.sample_bytes` per sample)."""
+    (:func:`vbi_jax.budget.sample_bytes` per sample)."""
     return sample_bytes(crossing.vehicle, crossing.n_modes) * crossing.n_steps
 
 

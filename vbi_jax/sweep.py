@@ -38,8 +38,9 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import controllers as ctl
 from .metrics import PEAKS, SUMMARY, Metrics
-from .plan import (HISTORY_BUDGET, STEP_BUDGET, Run, check_budget, check_model, check_span_steps, check_track_resolution, check_window_samples, default_duration,
-                   prepare_track, sample_bytes, steps_for, travelled_range, window_interval)
+from .budget import HISTORY_BUDGET, STEP_BUDGET, check_budget, sample_bytes
+from .plan import (Run, check_model, check_span_steps, check_track_resolution, check_window_samples, default_duration,
+                   prepare_track, steps_for, travelled_range, window_interval)
 from .progress import Progress
 from .reduce import Both, History
 from .rollout import FLAT, Crossing, rollout, stage_size
@@ -302,9 +303,9 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, run: Run = Run(), tr
       batch_size: entries per compiled chunk (default: all, up to 256); memory only.
       progress: ``True``/``False`` force the progress line on/off; ``None`` shows it after 2 s.
       devices: devices to shard the batch over (default ``jax.devices()``); one device = no sharding.
-      max_steps: the most entry-steps the sweep may run (default :data:`vbi_jax.plan.STEP_BUDGET`);
+      max_steps: the most entry-steps the sweep may run (default :data:`vbi_jax.budget.STEP_BUDGET`);
         ``max_bytes``: the most memory [bytes] its time histories may take with ``histories``
-        (default :data:`vbi_jax.plan.HISTORY_BUDGET`).  Past either, a ``ValueError`` before compiling.
+        (default :data:`vbi_jax.budget.HISTORY_BUDGET`).  Past either, a ``ValueError`` before compiling.
 
     Returns:
       A :class:`SweepResult` (numpy arrays, entries in input order).
