@@ -69,13 +69,18 @@ class Timing(NamedTuple):
     compile: float
 
 
+def _timed_rows(path: str | Path) -> dict[str, dict]:
+    """The rows of ``timings.json`` by stage, ``{}`` if there is no readable file."""
+    try:
+        rows = {row["stage"]: row for row in json.loads(Path(path).read_text())["stages"]}
+        return {stage: row for stage, row in rows.items() if isinstance(row.get("wall_s"), (int, float))}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return {}
+
+
 def previous_timings(path: str | Path) -> dict[str, float]:
     """The stages' wall times [s] of the last full-step run (``timings.json``), ``{}`` if none."""
-    try:
-        data = json.loads(Path(path).read_text())
-        return {row["stage"]: float(row["wall_s"]) for row in data["stages"] if not data.get("quick")}
-    except (OSError, ValueError, KeyError, TypeError):
-        return {}
+    return {stage: float(row["wall_s"]) for stage, row in _timed_rows(path).items()}
 
 
 class _Clock:
@@ -140,11 +145,6 @@ def table(timings: list[Timing]) -> str:
 def write_timings(path: str | Path, timings: list[Timing]) -> Path:
     """``timings.json``: the stages' times (the next run's ETAs), merged into the stages an earlier run
     timed and this one did not, with provenance."""
-    rows = {}
-    try:
-        rows = {row["stage"]: row for row in json.loads(Path(path).read_text())["stages"]}
-    except (OSError, ValueError, KeyError, TypeError):
-        pass
+    rows = _timed_rows(path)
     rows.update({t.stage: {"stage": t.stage, "wall_s": t.wall, "compile_s": t.compile} for t in timings})
-    return io.write_json(path, {"stages": [rows[s] for s in STAGES if s in rows], "quick": False,
-                                "provenance": io.provenance()})
+    return io.write_json(path, {"stages": [rows[s] for s in STAGES if s in rows], "provenance": io.provenance()})

@@ -39,6 +39,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .validate import check_positive, check_scalar, is_concrete
+
 GERMAN = {"low": 4.032e-7, "high": 1.080e-6}
 """German high-speed spectra: ``A_v`` [m·rad] by interference level."""
 GERMAN_OMEGA_C, GERMAN_OMEGA_R = 0.8246, 0.0206
@@ -229,7 +231,7 @@ def tabulate(profile: Profile, start: float, stop: float, spacing: float | None 
     inside = ((x >= profile.start) & (x <= profile.stop)).astype(x.dtype)
     r, d1, d2, d3 = _sums_in_blocks(profile, xc)
     bandwidth = None
-    if not isinstance(profile.wavenumber, jax.core.Tracer):
+    if is_concrete(profile.wavenumber):
         bandwidth = float(np.max(np.abs(np.asarray(profile.wavenumber)), initial=0.0))
     return TabulatedProfile(jnp.stack([r, inside * d1, inside * d2, inside * d3], axis=-1), float(start),
                             float(spacing), bandwidth)
@@ -336,9 +338,9 @@ def from_samples(x, r, *, max_wavenumber: float | None = None) -> TabulatedProfi
         raise ValueError("r must be finite [m]")
     n, h = x.size, (x[-1] - x[0]) / (x.size - 1)
     nyquist = math.pi / h
-    if max_wavenumber is not None and (isinstance(max_wavenumber, bool) or not isinstance(
-            max_wavenumber, (int, float, np.integer, np.floating)) or not 0 < max_wavenumber < math.inf):
-        raise ValueError(f"max_wavenumber must be a number in (0, inf) [rad/m], got {max_wavenumber!r}")
+    if max_wavenumber is not None:
+        check_positive("max_wavenumber", max_wavenumber)
+        check_scalar("max_wavenumber", max_wavenumber)
     band = nyquist if max_wavenumber is None else min(float(max_wavenumber), nyquist)
     refine = 1 if max_wavenumber is None else max(1, math.ceil(h * band / TABLE_RESOLUTION))
     nodes = (n - 1) * refine + 1

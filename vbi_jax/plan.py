@@ -154,7 +154,7 @@ def stability_frequency(vehicle, bridge: Bridge, n_modes: int, bump_stop=None) -
     and most damped motions on rigid track (:func:`vbi_jax.assembly.fastest_rate`, with ``bump_stop``
     in contact on every actuator), beam damping (concrete parameters; it runs before, and outside, any
     trace)."""
-    concrete = Bridge(*(np.float64(getattr(bridge, f)) for f in ("L", "E", "I", "mu", "c", "zeta")))
+    concrete = jax.tree_util.tree_map(np.float64, bridge)  # numpy scalars: an overflow is inf, not an exception
     with np.errstate(over="ignore", invalid="ignore"):  # an overflow is reported by name (check_model)
         line = (0.0, 0.0) if bump_stop is None else (float(bump_stop.stiffness), float(bump_stop.damping))
         rates = [float(fastest_modal_rate(concrete, n_modes)), assembly.fastest_rate(vehicle, *line)]

@@ -45,7 +45,7 @@ from .progress import Progress
 from .reduce import Both, History
 from .rollout import FLAT, Crossing, rollout, stage_size
 from .trajectory import Trajectory, describe_status
-from .validate import check_int, check_positive, check_real
+from .validate import check_int, check_positive
 
 SWEEP_MEMORY_ELEMENTS = 1 << 25
 """Working-set bound for one chunk of a sweep (elements: 256 MiB in float64)."""
@@ -199,7 +199,7 @@ def group_by_length(n_steps, groups: int) -> list[np.ndarray]:
 def _entries(vehicle, bridge, controller, speeds, track=None):
     """Batch length and the speeds broadcast against any :class:`Batch`."""
     sizes = {x.size for x in (vehicle, bridge, controller, track) if isinstance(x, Batch)}
-    check_real("speeds", speeds)  # real numbers as given: not strings, bools or complex numbers
+    check_positive("speeds", speeds)  # as given: real numbers, not strings, bools or complex numbers
     speeds = np.atleast_1d(np.asarray(speeds, dtype=float))
     if speeds.ndim != 1 or speeds.size == 0:
         raise ValueError(f"speeds must be a number or a non-empty 1-D array [m/s], got shape {speeds.shape}")
@@ -237,7 +237,6 @@ class Plan(NamedTuple):
 def plan_entries(vehicle, bridge, controller, speeds, run: Run, track) -> Plan:
     """Check every entry (the model once per distinct one) before anything is compiled."""
     n, speeds = _entries(vehicle, bridge, controller, speeds, track)
-    check_positive("speeds", speeds)
     checked = {}
     every, n_valid, windows = np.empty(n, np.int64), np.empty(n, np.int64), np.empty((n, 2))
     for i in range(n):
@@ -318,7 +317,7 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, run: Run = Run(), tr
     p = plan_entries(vehicle, bridge, controller, speeds, run, track)
     n = p.speeds.size
     check_budget(f"the sweep of {n} entries", float(np.sum(p.n_valid)), max_steps,
-                 n * float(np.max(p.n_valid)) * max(sample_bytes(_item(vehicle, i), run.n_modes) for i in range(n))
+                 n * float(np.max(p.n_valid)) * sample_bytes(_item(vehicle, 0), run.n_modes)  # one structure for all
                  if histories else 0.0, max_bytes)
     if groups is None:  # with histories every group runs the longest entry's steps: one group is enough
         groups = 1 if histories else default_groups(n)

@@ -138,16 +138,15 @@ def check_nonnegative(name: str, value: Any) -> None:
 
 def check_int(name: str, value: Any, *, lower: int, upper: int | None = None) -> int:
     """An integer in ``[lower, upper]``; returns it as ``int``."""
+    rng = f"[{lower}, inf)" if upper is None else f"[{lower}, {upper}]"
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         if isinstance(value, float) and math.isfinite(value) and value == int(value):
             value = int(value)
         else:
-            raise ValueError(f"{name} must be an integer in [{lower}, {upper if upper is not None else 'inf'}"
-                             f"{']' if upper is not None else ')'}, got {value!r}")
+            raise ValueError(f"{name} must be an integer in {rng}, got {value!r}")
     value = int(value)
     if value < lower or (upper is not None and value > upper):
-        raise ValueError(f"{name} must be an integer in [{lower}, {upper if upper is not None else 'inf'}"
-                         f"{']' if upper is not None else ')'}, got {value}")
+        raise ValueError(f"{name} must be an integer in {rng}, got {value}")
     return value
 
 
