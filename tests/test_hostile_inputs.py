@@ -4,6 +4,7 @@ refused by name before anything is compiled, with the type it was given."""
 
 import importlib
 import json
+import os
 
 import jax
 import jax.numpy as jnp
@@ -315,13 +316,16 @@ def test_a_gradient_at_an_invalid_traced_parameter_is_nan_and_check_raises():
     100_001,  # 1 km at 1 cm, in the default run
     pytest.param(1_000_001, marks=pytest.mark.slow),  # 10 km at 1 cm: issue 19's case (0.78 GB here)
 ])
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads the peak from Linux's /proc")
 def test_a_long_measured_profile_at_one_centimetre_runs_a_crossing_in_under_2_gb(samples):
     import subprocess
     import sys
     import textwrap
 
+    # The peak is this process's own high-water mark (VmHWM of its address space). ru_maxrss would not do:
+    # Linux carries the parent's peak across exec, so a child of a 4 GB pytest worker reports 4 GB.
     script = textwrap.dedent(f"""
-        import math, resource, jax, numpy as np
+        import math, jax, numpy as np
         jax.config.update("jax_enable_x64", True)
         import vbi_jax as vj
         x = -100.0 + 0.01 * np.arange({samples})  # 1 cm samples
@@ -329,7 +333,8 @@ def test_a_long_measured_profile_at_one_centimetre_runs_a_crossing_in_under_2_gb
         table = vj.irregularity.from_samples(x, r, max_wavenumber=2 * math.pi / 0.1)
         tr = vj.simulate(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speed=80.0, track=table,
                          run=vj.Run(approach=20.0), check=True)
-        print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, float(vj.rms(tr.body_acc, tr.t)))
+        hwm = next(line for line in open("/proc/self/status") if line.startswith("VmHWM:"))
+        print(int(hwm.split()[1]) * 1024, float(vj.rms(tr.body_acc, tr.t)))
     """)
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
