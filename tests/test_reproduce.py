@@ -39,7 +39,7 @@ def test_reproduce_tuning_quick_writes_every_case(tmp_path):
     from vbi_app.studies.tuning_cases import QUICK_CASES, write
 
     out = tmp_path / "tuning"
-    paths = write(out, quick=True)
+    paths = write(str(out), quick=True)  # a str, as the CLI passes it
     cases = list(QUICK_CASES)
     for case in cases:
         data = json.loads((out / case / "tune.json").read_text())
@@ -59,7 +59,7 @@ def test_reproduce_rough_quick_writes_every_file(tmp_path):
     from vbi_app.studies.rough_track import write
 
     out = tmp_path / "rough"
-    paths = write(out, quick=True)
+    paths = write(str(out), quick=True)  # a str, as the CLI passes it
     for name in ("comfort.png", "profile.png"):
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
     summary = json.loads((out / "summary.json").read_text())
@@ -80,7 +80,7 @@ def test_reproduce_control_quick_writes_every_file(tmp_path):
     from vbi_app.studies.control import COLUMNS, write
 
     out = tmp_path / "control"
-    paths = write(out, quick=True)
+    paths = write(str(out), quick=True)  # a str, as the CLI passes it
     for name in ("pareto_force.png", "pareto_stroke.png"):
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
     summary = json.loads((out / "summary.json").read_text())
@@ -101,7 +101,7 @@ def test_reproduce_train_quick_writes_every_file(tmp_path):
     from vbi_app.studies.train import write
 
     out = tmp_path / "train"
-    paths = write(out, quick=True)
+    paths = write(str(out), quick=True)  # a str, as the CLI passes it
     for name in ("deck.png", "cars.png"):
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
     summary = json.loads((out / "summary.json").read_text())

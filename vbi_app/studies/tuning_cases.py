@@ -95,6 +95,7 @@ def write(out: str | Path = "results/tuning", quick: bool = False) -> list[Path]
     ``summary.json``, ``README.md``).  ``quick``: dt = 4e-4 s, two iterations, only the cases in
     ``QUICK_CASES``, two robust speeds and two Pareto limits — a smoke test of the pipeline (one
     case per controller kind and per problem shape), not the published numbers."""
+    out = Path(out)
     files = io.Staged(out)
     veh, br = vj.paper_bogie(), vj.paper_bridge()
     dt = 4e-4 if quick else 1e-4
