@@ -81,7 +81,7 @@ def test_reduced_log_cost_gradient_over_speeds_matches_central_differences(reduc
     # SMC with a tanh boundary: all three of α, k, φ, over two speeds (one vmapped group).
     prep = prepare(BOGIE, BRIDGE, limited(vj.paper_smc(boundary="tanh", phi=0.02), 1e6), speeds=[250 / 3.6, SPEED],
                    run=vj.Run(duration=0.25), objective=tuning.parse("rms_body_acc", reduction=reduction, penalty=0.5))
-    assert prep.structure.batched == (True,)
+    assert prep.structure.batched and prep.settings.groups == 1
 
     def f(theta):
         return problem.cost(theta, prep.data, prep.structure)

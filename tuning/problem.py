@@ -2,8 +2,10 @@
 
 A problem is a set of *entries* — (vehicle, bridge, speed, and a track and a noise seed where given) — each simulated over its own
 duration with the same time step and controller.  Entries of similar length are stacked into
-*groups*; each group is one vmapped rollout of a fixed number of steps (its longest entry's), every
-entry's metrics taken over its own samples and window (so each equals ``vj.simulate`` at its speed).
+*groups* of one size; each group is one vmapped rollout that stops after the chunk of
+:data:`CHUNK_STEPS` steps holding its longest entry's last sample (a count the compiled loop takes as
+data: one rollout is compiled for every group, run in a loop over them), every entry's metrics taken
+over its own samples and window (so each equals ``vj.simulate`` at its speed).
 The rollout's reducer is the :class:`~vbi_jax.Metrics` of the objective's terms: no time history is
 stored, so memory does not grow with the number of steps (forward mode).  The cost is the reduction
 over entries of ``J_e · (1 + penalty · force_excess_e)``, and the optimiser sees its logarithm
@@ -29,15 +31,21 @@ from vbi_jax.budget import STEP_BUDGET, check_budget
 from vbi_jax.plan import (check_model, check_span_steps, check_track, check_track_resolution, check_window_samples,
                           default_duration, steps_for, tabulate_all, travelled_range, window_interval)
 from vbi_jax.rollout import Crossing, Executor, rollout
-from vbi_jax.sweep import group_by_length
+from vbi_jax.sweep import equal_groups
 
 from .constraints import NONE, RHO0, Constraints, augmented
 from .gains import GainSpace
 from .objectives import Objective
 
 
+CHUNK_STEPS = 1024
+"""Steps per chunk of the tuner's time loop: a group's loop ends at most this many steps past its
+longest entry's last sample."""
+
+
 class Group(NamedTuple):
-    """Stacked entries of one group (leading axis B, absent when the group has one entry): ``window``
+    """The entries, stacked (leading axes (G, B): groups and entries per group; (G,) when every group has
+    one entry): ``window``
     (t0, t1) [s], ``n_valid`` each entry's own samples; ``track`` the entries' rail profiles (tables on
     one grid) or None on smooth track; ``seed`` the entries' sensor-noise seeds (uint32) or None."""
 
@@ -51,13 +59,15 @@ class Group(NamedTuple):
 
 
 class Data(NamedTuple):
-    """Traced inputs of the cost: the controller template (its actuator included), the groups, ``dt``
+    """Traced inputs of the cost: the controller template (its actuator included), the groups and each
+    group's steps to run ``n_run`` (G,) (its longest entry's), ``dt``
     [s], the approach [m], the objective's penalty weight and soft-max temperature, and the
     constraints' ``limits`` (C,) [their units], ``multipliers`` (C,) and penalty ``rho`` (traced, so that
     another value, or another round of the augmented Lagrangian, reuses the compiled step)."""
 
     template: Any
-    groups: tuple
+    groups: Group
+    n_run: Any
     dt: Any
     approach: Any = 0.0
     penalty: Any = 0.0
@@ -69,13 +79,15 @@ class Data(NamedTuple):
 
 class Structure(NamedTuple):
     """Static choices: gain space, objective (its terms and reduction; the penalty and temperature it
-    carries are the defaults: the values are :class:`Data`'s), steps per group, batched flags, control
+    carries are the defaults: the values are :class:`Data`'s), the longest entry's steps, whether a
+    group holds several entries, the entries (the groups' last ones past it pad the last group), control
     period in steps, modes, the loop's executor, body DOFs, and the constrained metrics' names."""
 
     space: GainSpace
     objective: Objective
-    n_steps: tuple[int, ...]
-    batched: tuple[bool, ...]
+    n_steps: int
+    batched: bool
+    n_entries: int
     control_every: int
     n_modes: int
     executor: Executor
@@ -137,9 +149,21 @@ def make_entries(scenarios, controller, speeds, run: vj.Run, tracks=None, seeds=
 
 
 def group_entries(entries: list[Entry], groups: int) -> list[list[Entry]]:
-    """At most ``groups`` groups of entries of similar length (:func:`vbi_jax.sweep.group_by_length`:
-    least padded work).  Each group is one vmapped rollout of its longest entry's steps."""
-    return [[entries[i] for i in idx] for idx in group_by_length([e.n_steps for e in entries], groups)]
+    """At most ``groups`` groups of one size of entries of similar length, each run up to its longest
+    entry: of the splits of the sorted entries into 1 … ``groups`` equal groups
+    (:func:`vbi_jax.sweep.equal_groups`), the one with the least padded work Σ_g B·(longest in g) (the
+    fewest groups on a tie).  The last group is padded to the size with copies of its last entry
+    (:func:`build` drops their results)."""
+    n = [e.n_steps for e in entries]
+
+    def work(split):
+        size = max(len(g) for g in split)
+        return size * sum(max(n[i] for i in g) for g in split)
+
+    splits = [equal_groups(n, g) for g in range(1, max(1, min(int(groups), len(entries))) + 1)]
+    best = min(splits, key=lambda split: (work(split), len(split)))
+    size = max(len(g) for g in best)
+    return [[entries[i] for i in g] + [entries[g[-1]]] * (size - len(g)) for g in best]
 
 
 def _stack(items):
@@ -150,16 +174,17 @@ def build(entries: list[Entry], grouped: list[list[Entry]], template, space: Gai
           run: vj.Run, control_every: int, executor: Executor, constraints: Constraints = NONE) -> tuple[Data, Structure]:
     """Stack the grouped entries into :class:`Data` and settle the :class:`Structure` (``constraints``:
     their limits start with zero multipliers and ρ = :data:`tuning.constraints.RHO0`)."""
-    groups, n_steps, batched = [], [], []
+    if len({len(members) for members in grouped}) != 1:
+        raise ValueError("build needs groups of one size (group_entries pads the last)")
+    groups = []
     for members in grouped:
         fields = [(e.vehicle, e.bridge, jnp.asarray(e.speed), jnp.asarray(e.window), jnp.asarray(e.n_steps, jnp.int32),
                    e.track, None if e.seed is None else jnp.asarray(e.seed, jnp.uint32)) for e in members]
-        one = len(members) == 1
-        groups.append(Group(*(fields[0] if one else [_stack(col) if col[0] is not None else None
-                                                      for col in zip(*fields)])))
-        batched.append(not one)
-        n_steps.append(max(e.n_steps for e in members))
-    data = Data(template=template, groups=tuple(groups), dt=jnp.asarray(float(run.dt)),
+        batched = len(members) > 1
+        groups.append(Group(*([_stack(col) if col[0] is not None else None for col in zip(*fields)]
+                              if batched else fields[0])))
+    n_run = jnp.asarray([max(e.n_steps for e in members) for members in grouped], jnp.int32)
+    data = Data(template=template, groups=_stack(groups), n_run=n_run, dt=jnp.asarray(float(run.dt)),
                 approach=jnp.asarray(float(run.approach)), penalty=jnp.asarray(objective.penalty),
                 temperature=jnp.asarray(objective.temperature))
     if constraints:  # (without, the data has no such leaves: an unconstrained problem's digest is unchanged)
@@ -167,7 +192,8 @@ def build(entries: list[Entry], grouped: list[list[Entry]], template, space: Gai
                              multipliers=jnp.zeros((len(constraints.names),)), rho=jnp.asarray(RHO0))
     static = objective._replace(penalty=Objective._field_defaults["penalty"],
                                 temperature=Objective._field_defaults["temperature"])
-    structure = Structure(space=space, objective=static, n_steps=tuple(n_steps), batched=tuple(batched),
+    structure = Structure(space=space, objective=static, n_steps=max(e.n_steps for e in entries), batched=batched,
+                          n_entries=len(entries),
                           control_every=control_every, n_modes=run.n_modes, executor=executor,
                           body_dofs=entries[0].vehicle.n_dofs, constraints=constraints.names)
     return data, structure
@@ -177,18 +203,23 @@ def entry_metrics(theta, data: Data, structure: Structure, names: tuple[str, ...
     """Per-entry metrics ``{name: (E, ...)}`` (and ``status`` (E,)) at gains ``θ``, entries in group order."""
     controller = structure.space.controller(data.template, theta)
     zeros = (jnp.zeros((structure.body_dofs,)), jnp.zeros((structure.body_dofs,)))
-    outs = []
-    for group, n_steps, batched in zip(data.groups, structure.n_steps, structure.batched):
-        def one(vehicle, bridge, speed, window, n_valid, track=None, seed=None, n_steps=n_steps):
+
+    def run_group(args):
+        group, n_run = args
+
+        def one(vehicle, bridge, speed, window, n_valid, track=None, seed=None):
             c = controller if seed is None else dataclasses.replace(
                 controller, sensors=dataclasses.replace(controller.sensors, seed=seed))
             crossing = Crossing(vehicle, bridge, c, speed, data.dt, zeros, track, data.approach,
-                                structure.control_every, n_valid, n_steps=n_steps, n_modes=structure.n_modes)
+                                structure.control_every, n_valid, n_run, n_steps=structure.n_steps,
+                                n_modes=structure.n_modes)
             return rollout(crossing, vj.Metrics(window=window, names=names), structure.executor)
 
-        out = jax.vmap(one)(*group) if batched else jax.tree_util.tree_map(lambda v: v[None], one(*group))
-        outs.append(out)
-    return {k: jnp.concatenate([o[k] for o in outs]) for k in outs[0]}
+        return jax.vmap(one)(*group) if structure.batched else jax.tree_util.tree_map(lambda v: v[None], one(*group))
+
+    # one compiled rollout, looped over the groups; the padding at the last group's end is dropped
+    out = jax.lax.map(run_group, (data.groups, data.n_run))
+    return {k: v.reshape((-1,) + v.shape[2:])[:structure.n_entries] for k, v in out.items()}
 
 
 def entry_values(theta, data: Data, structure: Structure, names: tuple[str, ...] = ()):

@@ -161,14 +161,14 @@ def prepare(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), obje
     grouped = problem.group_entries(entries, default_groups(len(entries)))
     optimizer = optimizer.resolved(space.size, FORWARD_MAX_PARAMETERS)
     # measured fastest: unroll 2 for forward mode (warm L-BFGS 0.59 s against 0.86 s), 1 for reverse
-    executor = FLAT.replace(unroll=2 if optimizer.gradient == "forward" else 1)
+    executor = FLAT.replace(unroll=2 if optimizer.gradient == "forward" else 1, chunk=problem.CHUNK_STEPS)
     data, structure = problem.build(entries, grouped, template, space, objective, run, every, executor, constraints)
     settings = Settings(run=run, speeds=speeds, objective=objective, actuator=template.actuator, space=space,
                         per_actuator=bool(gains.per_actuator), optimizer=optimizer, n_scenarios=len(scenarios),
                         n_tracks=len(tracks) if tracks else 0, entries=len(entries), groups=len(grouped),
                         constraints=constraints, sensors=vj.sensors.sensors_of(template),
                         n_seeds=len(seeds) if seeds else 0)
-    order = [e for group in grouped for e in group]  # the entries in the order the cost sees them
+    order = [e for group in grouped for e in group][:len(entries)]  # the entries in the order the cost sees them
     return Prepared(template, space, data, structure, optimizer.method_settings(), entries, order, settings)
 
 

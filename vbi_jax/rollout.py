@@ -96,8 +96,11 @@ class Crossing:
     ``initial_body`` ``(r0, ṙ0)`` each (n_b,) [m, rad, m/s, rad/s] from static equilibrium; ``track``
     the rail profile or None; ``approach`` [m] of rigid track before the span; ``control_every`` the
     control period in steps; ``n_valid`` the samples that belong to this crossing (fewer than
-    ``n_steps`` in a batch padded to its longest entry; ``None``: all); ``n_steps`` (static) the steps
-    the loop runs; ``n_modes`` (static) the beam modes."""
+    ``n_steps`` in a batch padded to its longest entry; ``None``: all); ``n_run`` the steps the loop
+    runs, a traced integer ≤ ``n_steps`` rounded up to whole chunks (``None``: ``n_steps``; the chunks
+    after it are skipped, and ``History`` records zeros there), so that crossings of different lengths
+    share one compiled loop; ``n_steps`` (static) the most steps the loop runs; ``n_modes`` (static)
+    the beam modes."""
 
     vehicle: Any
     bridge: Any
@@ -109,6 +112,7 @@ class Crossing:
     approach: Any = 0.0
     control_every: Any = 1
     n_valid: Any = None
+    n_run: Any = None
     n_steps: int = static_field(default=1)
     n_modes: int = static_field(default=4)
 
@@ -151,7 +155,7 @@ def _one_dtype(c: Crossing) -> Crossing:
     vehicle, bridge, controller, speed, dt, initial_body, track, approach = cast_floats(
         parts + (c.track, c.approach), dtype)
     return Crossing(vehicle, bridge, controller, speed, dt, initial_body, track, approach, c.control_every,
-                    c.n_steps if c.n_valid is None else c.n_valid, n_steps=c.n_steps, n_modes=c.n_modes)
+                    c.n_steps if c.n_valid is None else c.n_valid, c.n_run, n_steps=c.n_steps, n_modes=c.n_modes)
 
 
 class Loop(NamedTuple):
@@ -324,6 +328,16 @@ def rollout(crossing: Crossing, reducer, executor: Executor = Executor()):
     if loop.n_chunks == 1:
         (_, state, status), out = chunk_step(start, 0)
         outs = jax.tree_util.tree_map(lambda a: a[None], out)
+    elif c.n_run is not None:  # the chunks past n_run are skipped (a cond: differentiable both ways)
+        n_run = jnp.asarray(c.n_run, jnp.int32)
+
+        def skip(acc, index):
+            _, out = jax.eval_shape(chunk_step, acc, index)
+            return acc, jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out)
+
+        (_, state, status), outs = jax.lax.scan(
+            lambda acc, index: jax.lax.cond(index * loop.chunk < n_run, chunk_step, skip, acc, index), start,
+            jnp.arange(loop.n_chunks))
     else:
         (_, state, status), outs = jax.lax.scan(chunk_step, start, jnp.arange(loop.n_chunks))
     # a parameter out of range comes first: it made the run what it is from step 0

@@ -14,8 +14,9 @@ is exactly what :func:`~vbi_jax.simulate` would use for it.  So every entry equa
 number of steps per entry with ``dt_j = duration_j/N`` — costs the same per batch but makes the
 fast entries' dt smaller than requested and breaks the equality with ``simulate``;
 ``benchmarks/sweep.py`` measures both.  Masking wastes the steps after an entry's own end;
-sorting the entries by length and grouping them (``groups``) recovers most of that for large
-sweeps at the price of one compilation per group.
+sorting the entries by length and grouping them (``groups``, :func:`equal_groups`) recovers most of
+that: each group's loop stops after its own longest entry, a count the compiled loop takes as an
+argument, so every group of a sweep runs one compilation.
 
 **Memory.** Entries are processed ``batch_size`` at a time (the same compiled function for
 every chunk of the batch) and each rollout keeps only running peaks and sums; memory does not
@@ -163,6 +164,26 @@ def default_groups(n_entries: int) -> int:
     return 1 if n_entries <= 8 else 4
 
 
+SWEEP_GROUP_ENTRIES = 16
+"""A sweep's default group holds at least this many entries (:func:`sweep_groups`)."""
+SWEEP_MAX_GROUPS = 8
+
+
+def sweep_groups(n_entries: int) -> int:
+    """A sweep's groups when none are asked for: one group per :data:`SWEEP_GROUP_ENTRIES` entries, at
+    most :data:`SWEEP_MAX_GROUPS` (every group shares one compilation; narrower batches use the CPU's
+    vector units less well)."""
+    return max(1, min(SWEEP_MAX_GROUPS, n_entries // SWEEP_GROUP_ENTRIES))
+
+
+def equal_groups(n_steps, groups: int) -> list[np.ndarray]:
+    """The entries sorted by ``n_steps`` and split into at most ``groups`` groups of equal counts (the
+    sizes differ by at most one), shortest first: equal shapes, so that one compiled loop runs them all.
+    Returns the entries' indices, one array per group."""
+    order = np.argsort(np.asarray(n_steps), kind="stable")
+    return [g for g in np.array_split(order, max(1, min(int(groups), order.size))) if g.size]
+
+
 def group_by_length(n_steps, groups: int) -> list[np.ndarray]:
     """Split entries into at most ``groups`` groups of similar length, one compiled rollout each.
 
@@ -264,10 +285,11 @@ def plan_entries(vehicle, bridge, controller, speeds, run: Run, track) -> Plan:
 
 @partial(jax.jit, static_argnames=("axes", "n_steps", "n_modes", "executor", "histories"))
 def _run_group(vehicle, bridge, controller, track, speed, control_every, n_valid, window, dt, initial_body,
-               approach, *, axes, n_steps, n_modes, executor, histories):
+               approach, n_run, *, axes, n_steps, n_modes, executor, histories):
+    # n_run (unbatched) ends every entry's loop after the batch's longest entry: one compilation for all
     def one(vehicle, bridge, controller, track, speed, control_every, n_valid, window):
         crossing = Crossing(vehicle, bridge, controller, speed, dt, initial_body, track, approach, control_every,
-                            n_valid, n_steps=n_steps, n_modes=n_modes)
+                            n_valid, None if histories else n_run, n_steps=n_steps, n_modes=n_modes)
         metrics = Metrics(window=window, names=SUMMARY)
         return rollout(crossing, Both(metrics, History()) if histories else metrics, executor)
 
@@ -297,8 +319,9 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, run: Run = Run(), tr
         profiles with one number of cosines (or of tables on one grid): a Monte Carlo batch over
         samples (:func:`vbi_jax.montecarlo.rough_track` reports their mean and percentiles).
       histories: also return every entry's full :class:`~vbi_jax.Trajectory`.
-      groups: sort entries by length and split them into this many groups, each run with its own
-        number of steps (one compilation each); ``None``: :func:`default_groups` (one with ``histories``).
+      groups: sort entries by length and split them into this many groups of equal counts, each run
+        up to its own longest entry (one compilation for all, :func:`equal_groups`); ``None``:
+        :func:`sweep_groups` (one with ``histories``, whose records span the longest entry anyway).
       batch_size: entries per compiled chunk (default: all, up to 256); memory only.
       progress: ``True``/``False`` force the progress line on/off; ``None`` shows it after 2 s.
       devices: devices to shard the batch over (default ``jax.devices()``); one device = no sharding.
@@ -320,7 +343,7 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, run: Run = Run(), tr
                  n * float(np.max(p.n_valid)) * sample_bytes(_item(vehicle, 0), run.n_modes)  # one structure for all
                  if histories else 0.0, max_bytes)
     if groups is None:  # with histories every group runs the longest entry's steps: one group is enough
-        groups = 1 if histories else default_groups(n)
+        groups = 1 if histories else sweep_groups(n)
     groups = check_int("groups", groups, lower=1)
     batch_size = check_int("batch_size", min(n, DEFAULT_BATCH_SIZE) if batch_size is None else batch_size, lower=1)
     devices = list(jax.devices() if devices is None else devices)
@@ -331,13 +354,13 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, run: Run = Run(), tr
     out: dict[str, list] = {}
     hist = []
     bar = Progress(n, "sweep", "runs", progress)
-    for gidx in group_by_length(p.n_valid, groups):
-        n_steps = int(p.n_valid[gidx].max()) if not histories else int(p.n_valid.max())
-        b_size = min(batch_size, len(gidx))
-        if mesh is not None:
-            b_size = -(-b_size // len(devices)) * len(devices)
-        executor = FLAT.replace(chunk=_chunk_steps(_item(vehicle, 0), run.n_modes, p.track is not None, n_steps,
-                                                    b_size))
+    grouped = equal_groups(p.n_valid, groups)
+    n_steps = int(p.n_valid.max())  # one shape for every group: the longest entry's steps
+    b_size = min(batch_size, max(len(g) for g in grouped))
+    if mesh is not None:
+        b_size = -(-b_size // len(devices)) * len(devices)
+    executor = FLAT.replace(chunk=_chunk_steps(_item(vehicle, 0), run.n_modes, p.track is not None, n_steps, b_size))
+    for gidx in grouped:
         for start in range(0, len(gidx), b_size):
             idx = gidx[start:start + b_size]
             pad = np.concatenate([idx, np.repeat(idx[-1:], b_size - len(idx))])
@@ -350,7 +373,8 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, run: Run = Run(), tr
                         for a, ax in zip(args, (v_ax, b_ax, c_ax, t_ax, 0, 0, 0, 0))]
             else:
                 args = jax.device_put(args, devices[0])
-            result = _run_group(*args, run.dt, initial_body, run.approach, axes=(v_ax, b_ax, c_ax, t_ax),
+            n_run = np.int32(p.n_valid[idx].max())
+            result = _run_group(*args, run.dt, initial_body, run.approach, n_run, axes=(v_ax, b_ax, c_ax, t_ax),
                                 n_steps=n_steps, n_modes=run.n_modes, executor=executor, histories=histories)
             metrics, traj = result if histories else (result, None)
             keep = len(idx)

@@ -19,7 +19,7 @@ from tuning.tuner import prepare
 from vbi_jax import controllers as ctl
 from vbi_jax.derivatives import value_and_grad_forward
 from vbi_jax.params import moving_force, paper_bogie, paper_bridge
-from vbi_jax.sweep import group_by_length
+from vbi_jax.sweep import equal_groups
 
 from .baselines import numba_kernel, numpy_rk4, scipy_matched
 from .case import DT, N_MODES, SPEED, STEPS
@@ -177,7 +177,7 @@ def sweep_section(repeats: int, devices_check: bool) -> dict:
     t0 = time.perf_counter()
     res = vj.sweep(veh, br, ctl.paper_pid(), speeds, groups=4, progress=False)
     first = time.perf_counter() - t0
-    speed_steps = sum(len(g) * int(res.n_steps[g].max()) for g in group_by_length(res.n_steps, 4))
+    speed_steps = sum(len(g) * int(res.n_steps[g].max()) for g in equal_groups(res.n_steps, 4))
     kernel = numba_kernel()
     if kernel is None:
         s = stats(run, max(1, repeats - 1))
