@@ -20,7 +20,9 @@ def test_bench_quick_writes_json_and_markdown(tmp_path, capsys):
     assert "provenance" in res
     assert set(res["memory"]["tuner"]) == {"10000", "100000"}  # the tuner's own cost, by forward mode
     md = (tmp_path / "bench.md").read_text()
-    assert "## Goals" in md and "value_and_grad" in md
+    assert "## Goals" in md and "value_and_grad" in md and "per-kernel probe" in md
+    assert res["compile"]["simulate, paper bogie"]["compile_s"] > 0  # cold, in a fresh process
+    assert "## Compile time of each entry point" in md
     assert "value_and_grad (forward mode" in capsys.readouterr().out
 
 

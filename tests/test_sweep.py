@@ -52,6 +52,57 @@ def test_chunked_grouped_and_unchunked_sweeps_are_equal():
         np.testing.assert_allclose(getattr(c, f)[::-1], getattr(a, f), rtol=1e-12, err_msg=f)
 
 
+def test_equal_groups_are_sorted_groups_of_one_size_and_as_few_as_nearly_pay():
+    from vbi_jax.sweep import equal_groups
+
+    lengths = np.array([9000, 12600, 10500, 12600, 9000, 10500, 9000, 12600, 10500, 9000, 12600, 10500])
+    groups = equal_groups(lengths, 4)
+    assert [len(g) for g in groups] == [4, 4, 4]  # three lengths: three groups, no padded step
+    assert [set(lengths[g]) for g in groups] == [{9000}, {10500}, {12600}]
+    assert sorted(np.concatenate(groups).tolist()) == list(range(lengths.size))
+    assert [len(g) for g in equal_groups(np.full(64, 5000), 8)] == [64]  # one length: one group
+    spread = equal_groups(np.arange(143), 8)
+    assert [len(g) for g in spread] == [18] * 7 + [17] and all(a.max() < b.min() for a, b in zip(spread, spread[1:]))
+
+
+def test_length_groups_share_one_compilation_and_change_nothing(caplog):
+    import jax
+    import logging
+
+    speeds = np.array([140.0, 190.0, 260.0, 330.0, 410.0, 470.0]) * KMH  # six different crossing lengths
+    run = vj.Run(dt=2.5e-4)
+    one = vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speeds, run=run, groups=1)
+    jax.config.update("jax_log_compiles", True)
+    try:
+        with caplog.at_level(logging.WARNING):
+            three = vj.sweep(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speeds[::-1], run=run, groups=3)
+    finally:
+        jax.config.update("jax_log_compiles", False)
+    compiled = [r for r in caplog.records if "Finished XLA compilation of jit(_run_group)" in r.getMessage()]
+    assert len(compiled) == 1, [r.getMessage() for r in compiled]  # three groups (of two), one program
+    for f in METRIC_FIELDS:
+        np.testing.assert_allclose(getattr(three, f)[::-1], getattr(one, f), rtol=1e-12, err_msg=f)
+
+
+def test_a_traced_step_count_skips_chunks_and_keeps_values_and_gradients():
+    import jax
+
+    from vbi_jax.pytree import replace
+
+    c = vj.plan(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(), speed=300 * KMH, run=vj.Run(dt=2e-4))
+    longer = replace(c, n_steps=c.n_steps + 3000)  # 3000 padded steps the loop need not run
+
+    def rms(kp, crossing, n_run=None):
+        pid = replace(crossing.controller, kp=kp)
+        crossing = replace(crossing, controller=pid, n_valid=c.n_steps, n_run=n_run)
+        return vj.rollout(crossing, vj.Metrics(names=("rms_body_acc",)), vj.Executor(block=1, chunk=1000))["rms_body_acc"]
+
+    ref = [float(v) for v in jax.value_and_grad(rms)(11989.0, c)]
+    skipped = [float(v) for v in jax.value_and_grad(rms)(11989.0, longer, c.n_steps)]  # reverse mode, chunks skipped
+    assert skipped[0] == pytest.approx(ref[0], rel=1e-13) and skipped[1] == pytest.approx(ref[1], rel=1e-10)
+    assert float(jax.jvp(lambda kp: rms(kp, longer, c.n_steps), (11989.0,), (1.0,))[1]) == pytest.approx(ref[1], rel=1e-10)
+
+
 def test_parameter_batches_and_histories():
     base = vj.paper_bridge()
     Es = base.E * np.array([0.8, 1.0, 1.2])

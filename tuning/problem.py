@@ -150,19 +150,10 @@ def make_entries(scenarios, controller, speeds, run: vj.Run, tracks=None, seeds=
 
 def group_entries(entries: list[Entry], groups: int) -> list[list[Entry]]:
     """At most ``groups`` groups of one size of entries of similar length, each run up to its longest
-    entry: of the splits of the sorted entries into 1 … ``groups`` equal groups
-    (:func:`vbi_jax.sweep.equal_groups`), the one with the least padded work Σ_g B·(longest in g) (the
-    fewest groups on a tie).  The last group is padded to the size with copies of its last entry
-    (:func:`build` drops their results)."""
-    n = [e.n_steps for e in entries]
-
-    def work(split):
-        size = max(len(g) for g in split)
-        return size * sum(max(n[i] for i in g) for g in split)
-
-    splits = [equal_groups(n, g) for g in range(1, max(1, min(int(groups), len(entries))) + 1)]
-    best = min(splits, key=lambda split: (work(split), len(split)))
-    size = max(len(g) for g in best)
+    entry (:func:`vbi_jax.sweep.equal_groups`: as few as do nearly the least padded work).  The last
+    group is padded to the size with copies of its last entry (:func:`build` drops their results)."""
+    best = equal_groups([e.n_steps for e in entries], groups)
+    size = len(best[0])
     return [[entries[i] for i in g] + [entries[g[-1]]] * (size - len(g)) for g in best]
 
 

@@ -100,7 +100,8 @@ def _sweep_parser(sub) -> None:
     w.add_argument("--step-kmh", type=float, default=3.6, help="speed step [km/h]")
     _add_run_args(w, "RK4 time step [s], shared by every speed")
     w.add_argument("--groups", type=int, default=None,
-                   help="step-count groups (one compilation each; default 1 up to 8 speeds, else 4)")
+                   help="step-count groups of equal size, each run to its own longest crossing (one compilation for "
+                        "all; default one per 16 speeds, at most 8)")
     w.add_argument("--batch-size", type=int, default=None, help="speeds per compiled chunk")
     w.add_argument("--out", default="results/sweep", help="output directory")
     _add_controller_args(w)

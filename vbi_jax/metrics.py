@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from . import comfort
@@ -198,6 +199,7 @@ def _window_mask(t, window):
     return jnp.ones(t.shape, bool) if window is None else (t >= window[0]) & (t <= window[1])
 
 
+@jax.jit  # one compiled function, not a dozen eager operations each compiled on first use
 def peak(values, t, window=None, mask=None):
     """``(max |values|, time of it)`` over ``window`` ``(t0, t1)`` [s] (``None``: every sample) and
     the samples where ``mask`` (T,) is true; ``values`` (T,) or (T, k) → per column."""
@@ -206,6 +208,7 @@ def peak(values, t, window=None, mask=None):
     return masked_peak(jnp.asarray(values), t, inside if mask is None else inside & mask)
 
 
+@jax.jit
 def rms(values, t, window=None):
     """Root mean square of ``values`` (T,) or (T, k) over the samples in ``window`` (per column)."""
     inside = _window_mask(jnp.asarray(t), window)
@@ -254,8 +257,8 @@ class Metrics:
         return [METRICS[n] for n in self.names]
 
     def init(self, ctx: Context) -> State:
-        sample = ctx.sample
-        shape = {m.signal: SIGNALS[m.signal].of(sample, ctx).shape[1:] for m in self._metrics()}
+        shape = {m.signal: jax.eval_shape(lambda s, f=SIGNALS[m.signal].of: f(s, ctx), ctx.sample).shape[1:]
+                 for m in self._metrics()}
         peaks = {m.signal: (jnp.full(shape[m.signal], -jnp.inf, ctx.dtype), jnp.zeros(shape[m.signal], ctx.dtype))
                  for m in self._metrics() if m.kind == "peak"}
         sums = {_key(m): jnp.zeros(shape[m.signal], ctx.dtype) for m in self._metrics()
@@ -306,11 +309,15 @@ class Metrics:
         return out
 
 
+_reduced = jax.jit(reduce_trajectory)
+"""reduce_trajectory compiled as one function (eagerly, each of its operations compiles on first use)."""
+
+
 def summary(traj: Trajectory, window=None) -> dict[str, Any]:
     """Every metric of :data:`SUMMARY` of a trajectory over ``window`` ``(t0, t1)`` [s] (``None``: the
     whole record) as plain floats (lists per actuator or car): the values, ``t_<name>`` [s] of the
     peaks and ``rms_window`` [s], the interval covered.  Units: :data:`METRICS`."""
-    values = reduce_trajectory(Metrics(window=None if window is None else jnp.asarray(window, traj.t.dtype)), traj)
+    values = _reduced(Metrics(window=None if window is None else jnp.asarray(window, traj.t.dtype)), traj)
     out: dict[str, Any] = {}
     for name, value in values.items():
         if name in ("status", "failed_step"):

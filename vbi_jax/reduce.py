@@ -36,7 +36,8 @@ class Context(NamedTuple):
     """What a reducer knows of the run besides its samples: ``dt`` [s]; ``n_steps`` (static) the
     samples the loop produces; ``n_valid`` (int) those that belong to the crossing; ``actuator`` the
     controller's :class:`~vbi_jax.Actuator`; ``dtype`` of the floats; ``sample`` a Trajectory of one
-    sample (of zeros), whose shapes tell ``init`` how large each per-sample quantity is."""
+    sample (its leaves arrays or ``jax.ShapeDtypeStruct``), whose shapes tell ``init`` how large each
+    per-sample quantity is (:func:`jax.eval_shape` of a signal on it)."""
 
     dt: Any
     n_steps: int

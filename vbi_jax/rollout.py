@@ -307,7 +307,9 @@ def rollout(crossing: Crossing, reducer, executor: Executor = Executor()):
     def to_samples(records, ks):
         return from_records(system, records, ks, c.dt, actuator)
 
-    sample = to_samples(jnp.zeros((1, loop.record_size), dtype), jnp.zeros((1,), jnp.int32))
+    # one sample's shapes (nothing traced into the program: the reducers only size their state by it)
+    sample = jax.eval_shape(to_samples, jax.ShapeDtypeStruct((1, loop.record_size), dtype),
+                            jax.ShapeDtypeStruct((1,), jnp.int32))
     ctx = Context(dt=c.dt, n_steps=c.n_steps, n_valid=c.n_valid, actuator=actuator, dtype=dtype, sample=sample)
 
     def chunk_step(acc, index):

@@ -159,8 +159,8 @@ METRIC_FIELDS = SUMMARY + tuple(f"t_{name}" for name in PEAKS)
 
 
 def default_groups(n_entries: int) -> int:
-    """Groups of entries of similar length when none are asked for: one up to 8 entries, else 4 (the
-    compilations a group costs against the padded steps it saves, measured on the tuner's problems)."""
+    """The tuner's groups of entries of similar length at most: one up to 8 entries, else 4 (narrower
+    batches of a tuning problem's few entries use the CPU less well than they save padded steps)."""
     return 1 if n_entries <= 8 else 4
 
 
@@ -176,45 +176,24 @@ def sweep_groups(n_entries: int) -> int:
     return max(1, min(SWEEP_MAX_GROUPS, n_entries // SWEEP_GROUP_ENTRIES))
 
 
+GROUPING_TOLERANCE = 0.02
+""":func:`equal_groups` takes the fewest groups whose padded work is within this fraction of the least."""
+
+
 def equal_groups(n_steps, groups: int) -> list[np.ndarray]:
-    """The entries sorted by ``n_steps`` and split into at most ``groups`` groups of equal counts (the
-    sizes differ by at most one), shortest first: equal shapes, so that one compiled loop runs them all.
-    Returns the entries' indices, one array per group."""
-    order = np.argsort(np.asarray(n_steps), kind="stable")
-    return [g for g in np.array_split(order, max(1, min(int(groups), order.size))) if g.size]
-
-
-def group_by_length(n_steps, groups: int) -> list[np.ndarray]:
-    """Split entries into at most ``groups`` groups of similar length, one compiled rollout each.
-
-    Sorts the entries by ``n_steps`` and chooses the contiguous boundaries that minimise the padded
-    work Σ_g (entries in g) × (longest in g) (dynamic programming, O(groups · n²); equal counts above
-    20 000 entries).  Among equally cheap splits the one with the fewest groups is taken.  Returns the
-    entries' indices, one array per group, shortest group first.
-    """
+    """The entries sorted by ``n_steps`` and split into groups of one size (the last may be shorter),
+    shortest first, so that one compiled loop runs them all: of the splits into 1 … ``groups`` groups,
+    the fewest whose padded work Σ_g size·(longest in g) is within :data:`GROUPING_TOLERANCE` of the
+    least (entries of one length: one group).  Returns the entries' indices, one array per group."""
     n_steps = np.asarray(n_steps)
     order = np.argsort(n_steps, kind="stable")
-    n = n_steps[order].astype(float)
-    E, G = len(order), max(1, min(int(groups), len(order)))
-    if E > 20_000:
-        return [g for g in np.array_split(order, G) if g.size]
-    best = np.full((G + 1, E + 1), np.inf)
-    cut = np.zeros((G + 1, E + 1), dtype=int)
-    best[0, 0] = 0.0
-    j = np.arange(E + 1)
-    for g in range(1, G + 1):
-        for i in range(g, E + 1):
-            # the last group holds entries j..i-1 (g-1 <= j < i); its rollout is n[i-1] steps long
-            c = best[g - 1, g - 1:i] + (i - j[g - 1:i]) * n[i - 1]
-            k = int(np.argmin(c))
-            best[g, i], cut[g, i] = c[k], g - 1 + k
-    g = min(range(1, G + 1), key=lambda k: (best[k, E], k))
-    bounds, i = [E], E
-    for k in range(g, 0, -1):
-        i = int(cut[k, i])
-        bounds.append(i)
-    bounds = bounds[::-1]
-    return [order[a:b] for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+    splits = []
+    for g in range(1, max(1, min(int(groups), order.size)) + 1):
+        size = -(-order.size // g)
+        split = [order[i:i + size] for i in range(0, order.size, size)]
+        splits.append((size * sum(int(n_steps[s].max()) for s in split), split))
+    least = min(work for work, _ in splits)
+    return next(split for work, split in splits if work <= least * (1 + GROUPING_TOLERANCE))
 
 
 def _entries(vehicle, bridge, controller, speeds, track=None):

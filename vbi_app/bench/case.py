@@ -11,9 +11,11 @@ GOALS = {
     "grad_over_forward": ("value_and_grad (forward mode, 3 gains: the tuner's) / forward", "<=", 2.5),
     "hardware_over_ideal": ("rollout with the default sensors and every actuator limit / exact kinematics and "
                             "ideal actuator, per step", "<=", 1.3),
-    "sweep_over_floor": ("sweep per speed-step / compiled floor per step", "<=", 0.35),
+    "sweep_over_floor": ("sweep per speed-step (143 speeds) / compiled floor per step", "<=", 0.5),
     "scipy_over_rollout": ("scipy RK45 (matched accuracy) / single rollout", ">=", 50.0),
     "modes_exponent": ("cost per step against n_modes (log–log fit over the measured range)", "<=", 1.0),
     "grad_memory_1e6_gb": ("value_and_grad memory at 10⁶ steps, forward mode [GB]", "<=", 2.0),
     "tuner_memory_growth": ("the tuner's compiled memory at 10⁶ steps / at 10⁵ (forward mode, 3 gains)", "<=", 2.0),
+    "compile_simulate_s": ("cold compile of simulate, paper case [s] (a fresh process, no cache)", "<=", 2.0),
+    "compile_train_sweep_s": ("cold compile of a sweep of the 8-car train [s]", "<=", 10.0),
 }

@@ -8,6 +8,7 @@ from pathlib import Path
 from vbi_jax import io
 
 from .case import DT, GOALS, STEPS
+from .compile import compile_lines
 
 
 def ratios(res: dict) -> dict:
@@ -37,6 +38,8 @@ def ratios(res: dict) -> dict:
         "grad_memory_1e6_gb": mem,
         "tuner_memory_growth": (tuner_mem["1000000"] / tuner_mem["100000"]
                                 if tuner_mem.get("1000000") and tuner_mem.get("100000") else None),
+        "compile_simulate_s": res.get("compile", {}).get("simulate, paper bogie", {}).get("compile_s"),
+        "compile_train_sweep_s": res.get("compile", {}).get("sweep, 8-car train, 8 speeds", {}).get("compile_s"),
     }
     out = {"floor_us_per_step": {"label": "compiled scalar floor used for the ratios [µs/step]", "value": floor}}
     for key, value in values.items():
@@ -83,12 +86,25 @@ def _header(res: dict) -> list[str]:
              "all measured in this run: the rollout in alternation with the numba floor, the gradients with the "
              "loss alone, and the floor taken as the fastest of all its runs here "
              f"({num(r['floor_us_per_step']['value'])} µs/step: a conservative denominator on a shared machine).", "",
-             "## Goals", "", "| figure | measured | goal | met |", "|---|---|---|---|"]
+             "## Goals", ""] + _probe_line(res) + ["", "| figure | measured | goal | met |", "|---|---|---|---|"]
     for key in GOALS:
         row = r[key]
         lines.append(f"| {row['label']} | {num(row['value'])} | {row['goal']} | "
                      f"{'–' if row['met'] is None else ('yes' if row['met'] else 'no')} |")
     return lines
+
+
+def _probe_line(res: dict) -> list[str]:
+    """Which kind of machine the ratios come from: its cost per kernel, and the kernels a step runs."""
+    pr = res.get("profile")
+    if not pr:
+        return []
+    cal = pr["calibration"]
+    return [f"This machine's per-kernel probe: {cal['ns_per_kernel']:.0f} ns per kernel in XLA's concurrent "
+            f"executor, {pr['sequential_ns_per_kernel']:.0f} ns in its sequential one. The time loop runs "
+            f"{pr.get('flat_kernels_per_step', pr['kernels_per_step']):.1f} kernels per step as one flat loop (sweeps, "
+            f"the tuner) and {pr['kernels_per_step']:.1f} in simulate's blocks: a ratio against the floor moves with "
+            "the probe (issue 20 quotes 341 ns on a slower machine of the same kind)."]
 
 
 def _baseline_lines(res: dict) -> list[str]:
@@ -211,7 +227,8 @@ def _precision_tuning_lines(res: dict) -> list[str]:
 
 def markdown(res: dict) -> str:
     """``bench.md``."""
-    return "\n".join(_header(res) + _baseline_lines(res) + _sweep_lines(res) + profile_lines(res)
+    compile_part = compile_lines(res["compile"]) + [""] if "compile" in res else []
+    return "\n".join(_header(res) + _baseline_lines(res) + _sweep_lines(res) + compile_part + profile_lines(res)
                      + _scaling_memory_lines(res) + _precision_tuning_lines(res))
 
 
@@ -278,8 +295,9 @@ def _sweep_scipy_profile(res: dict) -> list[str]:
                  "2–12 entries (the batch is major), in fused loops over (speed, entry) elements that evaluate "
                  "shared sub-expressions inside them (the modal right-hand side's fusion computes both contact "
                  "loads within its loop over (speed, mode))."
-                 + (f" The sweep goal ({0.35 * floor:.2f} µs per speed-step) asks for ~3× the compiled scalar "
-                    "floor's throughput: SIMD over speeds, which this layout does not give." if floor else ""))
+                 + (f" The sweep goal ({GOALS['sweep_over_floor'][2] * floor:.2f} µs per speed-step) asks for "
+                    f"{1 / GOALS['sweep_over_floor'][2]:.0f}× the compiled scalar floor's throughput: SIMD over "
+                    "speeds, which this layout does not give." if floor else ""))
     sp = res["baselines"].get("scipy_rk45", {})
     if "seconds" in sp and floor:
         nfev = next((t["nfev"] for t in sp["tried"] if t["rtol"] == sp["rtol"]), None)

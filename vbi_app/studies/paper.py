@@ -83,7 +83,7 @@ def search_smc_gains(alphas=(5.0, 10.0, 20.0, 40.0), ks=tuple(np.linspace(10.0, 
                       run=Run(dt=dt, duration=duration))
         return peak(tr.body_acc, tr.t)[0], peak(tr.force, tr.t)[0][0], peak(tr.body_disp, tr.t)[0]
 
-    acc, force, disp = jax.vmap(peaks)(jnp.asarray(A.ravel()), jnp.asarray(K.ravel()))
+    acc, force, disp = jax.jit(jax.vmap(peaks))(jnp.asarray(A.ravel()), jnp.asarray(K.ravel()))
     acc, force, disp = (np.asarray(a).reshape(A.shape) for a in (acc, force, disp))
     score = np.log(acc / PAPER["smc"]["max_body_acc"]) ** 2 + np.log(force / PAPER["smc"]["max_force"]) ** 2
     i = np.unravel_index(np.argmin(score), score.shape)
