@@ -330,14 +330,12 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, run: Run = Run(), tr
         raise ValueError("devices must name at least one JAX device")
     mesh = Mesh(np.asarray(devices), ("batch",)) if len(devices) > 1 else None
     initial_body = (np.zeros(_item(vehicle, 0).n_dofs), np.zeros(_item(vehicle, 0).n_dofs))
-    out: dict[str, list] = {}
-    hist = []
+    out, hist = {}, []
     bar = Progress(n, "sweep", "runs", progress)
     grouped = equal_groups(p.n_valid, groups)
     n_steps = int(p.n_valid.max())  # one shape for every group: the longest entry's steps
-    b_size = min(batch_size, max(len(g) for g in grouped))
-    if mesh is not None:
-        b_size = -(-b_size // len(devices)) * len(devices)
+    b_size = min(batch_size, len(grouped[0]))  # the first group is the largest
+    b_size = b_size if mesh is None else -(-b_size // len(devices)) * len(devices)
     executor = FLAT.replace(chunk=_chunk_steps(_item(vehicle, 0), run.n_modes, p.track is not None, n_steps, b_size))
     for gidx in grouped:
         for start in range(0, len(gidx), b_size):
@@ -352,9 +350,9 @@ def sweep(vehicle, bridge, controller=None, speeds=None, *, run: Run = Run(), tr
                         for a, ax in zip(args, (v_ax, b_ax, c_ax, t_ax, 0, 0, 0, 0))]
             else:
                 args = jax.device_put(args, devices[0])
-            n_run = np.int32(p.n_valid[idx].max())
-            result = _run_group(*args, run.dt, initial_body, run.approach, n_run, axes=(v_ax, b_ax, c_ax, t_ax),
-                                n_steps=n_steps, n_modes=run.n_modes, executor=executor, histories=histories)
+            result = _run_group(*args, run.dt, initial_body, run.approach, np.int32(p.n_valid[idx].max()),
+                                axes=(v_ax, b_ax, c_ax, t_ax), n_steps=n_steps, n_modes=run.n_modes,
+                                executor=executor, histories=histories)
             metrics, traj = result if histories else (result, None)
             keep = len(idx)
             for name, value in metrics.items():
