@@ -89,6 +89,15 @@ def evaluate(controller, entries, dt: float) -> dict:
             for name in vj.metrics.SUMMARY}
 
 
+def evaluate_sets(controller, sets: dict, dt: float) -> dict:
+    """:func:`evaluate` of every set of ``sets`` (``{name: entries}``) in one sweep, split by set: one
+    compilation per kind of controller, whatever the sets' sizes."""
+    names = list(sets)
+    values = evaluate(controller, [e for name in names for e in sets[name]], dt)
+    cuts = np.cumsum([0] + [len(sets[name]) for name in names])
+    return {name: {k: v[a:b] for k, v in values.items()} for name, a, b in zip(names, cuts, cuts[1:])}
+
+
 def summarise(values: dict) -> dict:
     """The table's figures over a set of entries (means and worst cases) and the constraints' status."""
     out = {name: float(np.mean(values[name]) if how == "mean" else np.max(values[name]))
@@ -163,12 +172,13 @@ def write(out: str | Path = "results/control", quick: bool = False) -> list[Path
                    "SMC (paper gains)": vj.paper_smc(actuator=ACTUATOR, sensors=sensors),
                    "LQG": design, **{n: r.controller for n, r in tuned.items()},
                    "LQR (exact state, reference)": lqg.lqr(veh, 300 / 3.6, ACTUATOR)}
-    rows = {name: {k: summarise(evaluate(c, entries[k], dt)) for k in ("training", "validation")}
-            for name, c in controllers.items()}
-    fronts = {"LQG, force weight": [(w, summarise(evaluate(lqg.lqg(veh, 300 / 3.6, ACTUATOR, sensors, dt,
-                                                                    lqg.Weights(force=w)), entries["validation"], dt)))
+    # every evaluation runs both sets (30 crossings) in one sweep, so that each kind of controller compiles once
+    rows = {name: {k: summarise(v) for k, v in evaluate_sets(c, entries, dt).items()} for name, c in controllers.items()}
+    fronts = {"LQG, force weight": [(w, summarise(evaluate_sets(lqg.lqg(veh, 300 / 3.6, ACTUATOR, sensors, dt,
+                                                                         lqg.Weights(force=w)), entries, dt)["validation"]))
                                     for w in ((1000.0,) if quick else LQG_FORCES)],
-              "Skyhook, c_sky": [(c, summarise(evaluate(vj.Skyhook(c, ACTUATOR, sensors=sensors), entries["validation"], dt)))
+              "Skyhook, c_sky": [(c, summarise(evaluate_sets(vj.Skyhook(c, ACTUATOR, sensors=sensors), entries,
+                                                             dt)["validation"]))
                                  for c in ((2e4,) if quick else SKYHOOK_SWEEP)]}
     records = {n: tuning_record(r) for n, r in tuned.items()}
     checks = _checks(rows, records)
