@@ -1,6 +1,8 @@
 """Compile time of each entry point, cold: every case runs in a fresh Python process with no
 persistent compilation cache, calls its entry point twice and reports the first call, the second
-(warm) call and the time jax's monitoring events attribute to tracing, lowering and XLA's compilation.
+(warm) call; the compile time is their difference (what a user waits for beyond the run itself), beside
+the time jax's monitoring events attribute to tracing, lowering and XLA's compilation (nested traces count
+in both the outer and the inner one, so that sum can exceed the difference).
 
 The cases are the ones a user meets first: ``simulate`` of the paper case, of one car and of the
 8-car train; ``sweep`` over the paper's 143 speeds and over speeds of the 8-car train; ``tune`` of the
@@ -27,7 +29,7 @@ jax.monitoring.register_event_duration_secs_listener(
 def timed(fn):
     t0 = time.perf_counter(); fn(); first = time.perf_counter() - t0; events = compiling[0]
     t0 = time.perf_counter(); fn(); warm = time.perf_counter() - t0
-    print(json.dumps({"first_s": first, "warm_s": warm, "compile_s": events}))
+    print(json.dumps({"first_s": first, "warm_s": warm, "compile_s": first - warm, "events_s": events}))
 TRAIN = vj.zeng2014_train("TMMTTMMT", "primary")
 TRAIN_BRIDGE = vj.zeng2014_bridge(0.01)
 """
@@ -55,7 +57,7 @@ GOALS = {"simulate, paper bogie": 2.0, "sweep, 8-car train, 8 speeds": 10.0}
 
 
 def measure(case: str, timeout: float = 900.0) -> dict:
-    """One case in a fresh process: ``{"first_s", "warm_s", "compile_s"}`` or ``{"error": ...}``."""
+    """One case in a fresh process: ``{"first_s", "warm_s", "compile_s", "events_s"}`` or ``{"error": ...}``."""
     env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR",)}
     script = textwrap.dedent(PRELUDE) + CASES[case] + "\n"
     try:
@@ -75,15 +77,16 @@ def compile_section(full: bool) -> dict:
 def compile_lines(section: dict) -> list[str]:
     """The markdown table of :func:`compile_section`'s result."""
     lines = ["## Compile time of each entry point (cold: a fresh process, no cache)", "",
-             "First call, warm call, and the part of the first that jax reports as tracing, lowering and "
-             "XLA compilation.", "",
-             "| entry point | first call [s] | warm call [s] | compiling [s] | goal [s] | met |", "|---|---|---|---|---|---|"]
+             "First call, warm call, compile time = their difference (the goals apply to it), and the time jax's "
+             "events report for tracing, lowering and XLA compilation.", "",
+             "| entry point | first call [s] | warm call [s] | compile [s] | jax's events [s] | goal [s] | met |",
+             "|---|---|---|---|---|---|---|"]
     for case, r in section.items():
         if "error" in r:
-            lines.append(f"| {case} | {r['error']} | | | | |")
+            lines.append(f"| {case} | {r['error']} | | | | | |")
             continue
         goal = r.get("goal_s")
         met = "" if goal is None else ("yes" if r["compile_s"] <= goal else "no")
         lines.append(f"| {case} | {r['first_s']:.1f} | {r['warm_s']:.2f} | {r['compile_s']:.1f} | "
-                     f"{'' if goal is None else f'{goal:g}'} | {met} |")
+                     f"{r['events_s']:.1f} | {'' if goal is None else f'{goal:g}'} | {met} |")
     return lines
