@@ -94,7 +94,10 @@ def test_summary_is_the_metrics_reducer_over_the_history(history):
     want = _defined(history, (0.1, 0.8), vj.Actuator())
     assert set(s) == set(SUMMARY) | {f"t_{n}" for n in PEAKS} | {"rms_window"}
     for name in SUMMARY:
-        np.testing.assert_allclose(np.asarray(s[name]), want[name], rtol=1e-12, atol=1e-300, err_msg=name)
+        # the comfort filters' poles sit 2.5e-4 from z = 1: they amplify the rounding of one compiled
+        # program against another (summary's against the reducer's) to ~1e-12
+        rtol = 1e-10 if METRICS[name].weighting else 1e-12
+        np.testing.assert_allclose(np.asarray(s[name]), want[name], rtol=rtol, atol=1e-300, err_msg=name)
 
 
 def test_pooled_views_are_one_number_per_metric(crossing):

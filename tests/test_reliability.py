@@ -300,7 +300,13 @@ def test_sigint_while_a_result_set_is_written_arrives_after_its_last_file(tmp_pa
         return out
     monkeypatch.setattr(io, "write_bytes_atomic", write_and_interrupt)
     files = {"a.csv": b"1\n", "b.json": b"{}\n", "c.png": b"\x89PNG"}
-    with pytest.raises(KeyboardInterrupt):
-        io.write_set(tmp_path / "set", files)
-        time.sleep(1.0)  # (never reached if the interrupt arrives at once, as it should)
+    # Python's own handler, whatever this process inherited (a worker restarted after a crash ignores
+    # SIGINT, and write_set rightly keeps an ignored interrupt ignored)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            io.write_set(tmp_path / "set", files)
+            time.sleep(1.0)  # (never reached if the interrupt arrives at once, as it should)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert written == list(files) and all((tmp_path / "set" / n).read_bytes() == d for n, d in files.items())
