@@ -22,7 +22,7 @@ def test_there_are_example_configs_for_the_paper_cases():
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
 def test_every_example_config_loads(path):
     sc = config.load(path)
-    assert isinstance(sc.vehicle, vj.Vehicle) and isinstance(sc.bridge, vj.Bridge)
+    assert isinstance(sc.vehicle, vj.Vehicle) and isinstance(sc.bridge, (vj.Bridge, vj.ModalBridge))
     assert sc.speed > 0 and isinstance(sc.run, vj.Run) and sc.run.dt > 0
 
 
@@ -66,6 +66,16 @@ def test_relative_csv_paths_are_taken_from_the_config_file(tmp_path):
     ("[bridge]\npreset = 3\n", "[bridge].preset must be one of"),
     ("[controller]\ntype = 'pid'\nforce_limit = [1.0]\n", "[controller].force_limit must be a number"),
     ("[run]\ntrack = 'cobbles'\n", "[run].track must be smooth"),
+    ("[bridge]\nspans = [20.0, 20.0]\nmu = 1e4\n", "needs EI"),
+    ("[bridge]\nspans = [20.0]\nEI = 1e10\nmu = 1e4\nwidth = 3\n", "[bridge] (with spans)"),
+    ("[bridge]\nspans = [20.0]\nEI = 1e10\nmu = 1e4\n[[bridge.damage]]\nx0 = 18.0\nx1 = 22.0\nfraction = 0.2\n",
+     "reaches past the bridge"),
+    ("[bridge]\nspans = [20.0]\nEI = 1e10\nmu = 1e4\n[[bridge.damage]]\nx0 = 8.0\nx1 = 9.0\nfraction = 1.0\n",
+     "Damage.fraction"),
+    ("[bridge]\nspans = [20.0]\nEI = 1e10\nmu = 1e4\n[[bridge.supports]]\nx = 0.0\nkind = 'pinned'\n", "mechanism"),
+    ("[bridge]\nspans = [20.0]\nEI = 1e10\nmu = 1e4\n[[bridge.supports]]\nx = 0.0\nstiff = 1\n",
+     "[bridge.supports]"),
+    ("[bridge]\nspans = [0.0, 20.0]\nEI = 1e10\nmu = 1e4\n", "Beam.spans"),
 ])
 def test_malformed_values_are_refused_by_name(text, needle, tmp_path):
     (tmp_path / "s.toml").write_text(text)
@@ -97,3 +107,22 @@ def test_sensors_and_actuator_limits_from_a_scenario(tmp_path):
     passive = tmp_path / "passive.toml"
     passive.write_text("[controller]\ntype = 'passive'\nstroke_limit = 0.02\n")
     assert config.load(passive).controller.actuator.bump_stop.clearance == 0.02
+
+
+def test_a_continuous_damaged_viaduct_from_a_file_equals_the_one_from_python(tmp_path):
+    # configs/two_span_viaduct.toml: the FE bridge the file describes is the one fe_beam builds.
+    from vbi_jax import fe_beam
+
+    sc = config.load([p for p in CONFIGS if p.stem == "two_span_viaduct"][0])
+    beam = fe_beam.Beam(spans=(20.0, 20.0), EI=2.4e10, mu=15e3, zeta=0.01, damage=(fe_beam.Damage(26.0, 28.0, 0.2),))
+    ref = fe_beam.modal_bridge(beam, sc.run.n_modes)
+    assert isinstance(sc.bridge, vj.ModalBridge) and sc.names["bridge"] == "fe"
+    np.testing.assert_array_equal(np.asarray(sc.bridge.omega), ref.omega)
+    np.testing.assert_array_equal(np.asarray(sc.bridge.ddphi), ref.ddphi)
+    springs = tmp_path / "s.toml"
+    springs.write_text("[bridge]\nspans = [20.0, 20.0]\nEI = 2.4e10\nmu = 15000.0\n[[bridge.supports]]\nx = 0.0\n"
+                       "[[bridge.supports]]\nx = 20.0\nkind = 'spring'\nkv = 5e8\n[[bridge.supports]]\nx = 40.0\n"
+                       "[run]\nn_modes = 3\n")
+    elastic = config.load(springs).bridge
+    stiff = fe_beam.modal_bridge(fe_beam.Beam(spans=(20.0, 20.0), EI=2.4e10, mu=15e3), 3)
+    assert float(elastic.omega[0]) < float(stiff.omega[0])  # a soft middle bearing lowers the first mode

@@ -93,6 +93,8 @@ def test_the_guide_runs():
     code = "\n".join(_guide_blocks())
     code = code.replace("n_samples=32", "n_samples=2").replace("max_steps=50", "max_steps=2")
     code = code.replace("np.arange(28.8, 540.1, 3.6) / 3.6", "np.array([100.0, 300.0]) / 3.6")
+    code = code.replace("driveby.survey(vj.zeng2014_trailer_car(),", "driveby.survey(vj.paper_bogie(),")
+    code = code.replace("beam_model.damaged(fe, 9.0, 2.0, 0.1))", "beam_model.damaged(fe, 9.0, 2.0, 0.1), iterations=1)")
     namespace: dict = {}
     exec(compile(code, "docs/guide.md", "exec"), namespace)
     # the last block: the in-loop Metrics reducer and the History of the same crossing agree

@@ -13,8 +13,8 @@ PATHS = runner.notebooks()
 IDS = [p.stem for p in PATHS]
 
 
-def test_the_three_studies_are_there():
-    assert IDS == ["01_paper_reproduction", "02_gain_tuning", "03_design_space"]
+def test_the_four_studies_are_there():
+    assert IDS == ["01_paper_reproduction", "02_gain_tuning", "03_design_space", "04_bridges_and_monitoring"]
 
 
 @pytest.mark.parametrize("path", PATHS, ids=IDS)

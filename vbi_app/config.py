@@ -8,7 +8,19 @@ or key is refused with the list of accepted ones.  SI units, except ``speed_kmh`
     preset = "paper_bogie"            # or model = "half_car" | "sprung_mass" | "moving_force" + its keys
 
     [bridge]
-    preset = "paper"                  # or L, E, I, mu, c, zeta [m, Pa, m⁴, kg/m, N·s/m², -]
+    preset = "paper"                  # or L, E, I, mu, c, zeta [m, Pa, m⁴, kg/m, N·s/m², -], or a continuous
+                                      # or damaged beam by finite elements (vbi_jax.fe_beam), its modes computed:
+    # spans = [20.0, 20.0]            # [m]; EI [N·m²] and mu [kg/m]: a number or one per span; zeta; per_span;
+    # EI = 2.4e10                     # reference [m] (where midspan is taken; default the first span's middle)
+    # mu = 15000.0
+    # [[bridge.supports]]             # default: pinned at every span end; kind = pinned | fixed | spring | free,
+    # x = 20.0                        # kv [N/m], kr [N·m/rad] for springs
+    # kind = "spring"
+    # kv = 5e8
+    # [[bridge.damage]]               # EI × (1 − fraction) over [x0, x1] [m]
+    # x0 = 26.0
+    # x1 = 28.0
+    # fraction = 0.2
 
     [controller]
     type = "pid"                      # passive | pid | smc | skyhook
@@ -45,7 +57,7 @@ from typing import Any, NamedTuple
 
 import vbi_jax as vj
 from vbi_jax import controllers as ctl
-from vbi_jax import params
+from vbi_jax import fe_beam, params
 from vbi_jax.validate import check_positive
 
 from .tracks import track_from_spec
@@ -58,6 +70,9 @@ VEHICLE_MODELS = {
     "moving_force": ("loads", "offsets"),
 }
 BRIDGE_KEYS = ("L", "E", "I", "mu", "c", "zeta")
+FE_BRIDGE_KEYS = ("spans", "EI", "mu", "zeta", "supports", "damage", "per_span", "reference")
+SUPPORT_KEYS = ("x", "kind", "kv", "kr")
+DAMAGE_KEYS = ("x0", "x1", "fraction")
 ACTUATOR_KEYS = ("force_limit", "tau", "period", "order", "rate_limit")
 BUMP_KEYS = {"stroke_limit": "clearance", "bump_stiffness": "stiffness", "bump_damping": "damping"}
 CONTROLLER_KEYS = {
@@ -77,7 +92,7 @@ class Scenario(NamedTuple):
     profile (``track``, None: smooth) and the names it was built from (``names``, for provenance)."""
 
     vehicle: Any
-    bridge: params.Bridge
+    bridge: Any
     controller: Any
     speed: float
     run: vj.Run
@@ -140,15 +155,46 @@ def _vehicle(table: dict) -> tuple[params.Vehicle, str]:
     return builder(**values), model
 
 
-def _bridge(table: dict) -> tuple[params.Bridge, str]:
+def _bridge(table: dict, n_modes: int) -> tuple[Any, str]:
     if "preset" in table:
         return _preset("[bridge]", table, BRIDGE_PRESETS)
+    if "spans" in table:
+        return _fe_bridge(table, n_modes), "fe"
     _unknown("[bridge]", table, BRIDGE_KEYS)
     missing = [k for k in ("L", "E", "I", "mu") if k not in table]
     if missing:
         raise ValueError(f"[bridge] needs preset = {' | '.join(BRIDGE_PRESETS)} or L, E, I, mu; missing "
                          f"{', '.join(missing)}")
     return params.Bridge(**{k: _scalar("[bridge]", k, v) for k, v in table.items()}), "custom"
+
+
+def _entries(where: str, value, keys: tuple, build):
+    """An array of tables (``[[bridge.supports]]``) as objects, each key checked."""
+    if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+        raise ValueError(f"{where} must be an array of tables ([[{where[1:-1]}]] entries), got {value!r}")
+    out = []
+    for entry in value:
+        _unknown(where, entry, keys)
+        out.append(build(**{k: v if isinstance(v, str) else _scalar(where, k, v) for k, v in entry.items()}))
+    return tuple(out)
+
+
+def _fe_bridge(table: dict, n_modes: int) -> vj.ModalBridge:
+    """``[bridge]`` with ``spans``: a :class:`vbi_jax.fe_beam.Beam` and its computed modes (``n_modes``,
+    the run's)."""
+    _unknown("[bridge] (with spans)", table, FE_BRIDGE_KEYS)
+    missing = [k for k in ("EI", "mu") if k not in table]
+    if missing:
+        raise ValueError(f"[bridge] with spans needs EI [N·m²] and mu [kg/m]; missing {', '.join(missing)}")
+    values = {k: _number("[bridge]", k, table[k]) for k in ("spans", "EI", "mu") if k in table}
+    supports = _entries("[bridge.supports]", table["supports"], SUPPORT_KEYS, fe_beam.Support) \
+        if "supports" in table else None
+    damage = _entries("[bridge.damage]", table.get("damage", []), DAMAGE_KEYS, fe_beam.Damage)
+    beam = fe_beam.Beam(**values, supports=supports, damage=damage,
+                        zeta=_scalar("[bridge]", "zeta", table.get("zeta", 0.0)))
+    options = {k: table[k] for k in ("per_span",) if k in table}
+    reference = None if "reference" not in table else _scalar("[bridge]", "reference", table["reference"])
+    return fe_beam.modal_bridge(beam, n_modes, reference=reference, **options)
 
 
 def _sensors(table: dict) -> vj.Sensors:
@@ -250,10 +296,10 @@ def from_dict(data: dict, where: str = "scenario", base: str | os.PathLike | Non
         if name in data and not isinstance(data[name], dict):
             raise ValueError(f"{where}: [{name}] must be a table, got {data[name]!r}")
     vehicle, vname = _vehicle(data.get("vehicle", {"preset": "paper_bogie"}))
-    bridge, bname = _bridge(data.get("bridge", {"preset": "biggs" if vname == "biggs" else "paper"}))
+    speed, run, spec, seed = _run(data.get("run", {}))
+    bridge, bname = _bridge(data.get("bridge", {"preset": "biggs" if vname == "biggs" else "paper"}), run.n_modes)
     sensors = _sensors(data["sensors"]) if "sensors" in data else None
     controller, cname = _controller(data.get("controller", {}), sensors)
-    speed, run, spec, seed = _run(data.get("run", {}))
     if sensors is not None:
         try:
             sensors.check_rate(run.dt)

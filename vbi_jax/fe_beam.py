@@ -172,7 +172,7 @@ class ModalBasis(NamedTuple):
     zeta: np.ndarray
 
 
-def _hermite(xi, l):
+def hermite(xi, l):
     """Hermite cubic shape functions and their x-derivatives at local ``xi`` ∈ [0, 1] of an element of
     length ``l`` (or one length per point): each (len(xi), 4), DOFs (w₀, θ₀, w₁, θ₁)."""
     l = np.broadcast_to(np.asarray(l, float), np.shape(xi))  # one length, or one per point
@@ -189,7 +189,7 @@ GAUSS = np.polynomial.legendre.leggauss(4)
 μ, and for EI varying up to quadratically inside an element."""
 
 
-def _mesh(beam: Beam, per_span: int, extra=()) -> np.ndarray:
+def mesh(beam: Beam, per_span: int, extra=()) -> np.ndarray:
     """Node positions: ``per_span`` elements per span, refined to put a node on every support and every
     damage edge."""
     nodes = [np.linspace(a, b, per_span + 1) for a, b in zip(beam.ends[:-1], beam.ends[1:])]
@@ -200,61 +200,77 @@ def _mesh(beam: Beam, per_span: int, extra=()) -> np.ndarray:
     return points
 
 
-def assemble(beam: Beam, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Global stiffness and consistent mass (2·nodes, 2·nodes): DOFs (w, θ) per node; EI and μ integrated by
-    :data:`GAUSS` inside each element."""
-    n = nodes.size
-    K, M = np.zeros((2 * n, 2 * n)), np.zeros((2 * n, 2 * n))
+def element_matrices(beam: Beam, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each element's stiffness and consistent mass (E, 4, 4), DOFs (w₀, θ₀, w₁, θ₁): EI and μ integrated
+    by :data:`GAUSS` inside each element."""
     g, w = GAUSS
     xi = (g + 1) / 2
-    for e in range(n - 1):
+    ke, me = np.zeros((nodes.size - 1, 4, 4)), np.zeros((nodes.size - 1, 4, 4))
+    for e in range(nodes.size - 1):
         l = nodes[e + 1] - nodes[e]
         x = nodes[e] + xi * l
-        N, _, ddN = _hermite(xi, l)
-        EI, mu = beam.rigidity(x), beam.mass(x)
-        ke = (ddN.T * (EI * w / 2 * l)) @ ddN
-        me = (N.T * (mu * w / 2 * l)) @ N
+        N, _, ddN = hermite(xi, l)
+        ke[e] = (ddN.T * (beam.rigidity(x) * w / 2 * l)) @ ddN
+        me[e] = (N.T * (beam.mass(x) * w / 2 * l)) @ N
+    return ke, me
+
+
+def assemble(beam: Beam, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Global stiffness and consistent mass (2·nodes, 2·nodes): DOFs (w, θ) per node."""
+    n = nodes.size
+    K, M = np.zeros((2 * n, 2 * n)), np.zeros((2 * n, 2 * n))
+    for e, (k, m) in enumerate(zip(*element_matrices(beam, nodes))):
         idx = np.arange(2 * e, 2 * e + 4)
-        K[np.ix_(idx, idx)] += ke
-        M[np.ix_(idx, idx)] += me
+        K[np.ix_(idx, idx)] += k
+        M[np.ix_(idx, idx)] += m
     return K, M
+
+
+def constraints(beam: Beam, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The supports on the mesh: the free DOFs (2·nodes,) bool (rigid constraints removed), and the
+    finite springs as DOF indices (k,) and stiffnesses (k,) [N/m or N·m/rad] to add to K's diagonal."""
+    free = np.ones(2 * nodes.size, bool)
+    dofs, values = [], []
+    for s in beam.supports:
+        i = int(np.argmin(np.abs(nodes - s.x)))
+        for dof, k in zip((2 * i, 2 * i + 1), s.stiffness):
+            if np.isinf(k):
+                free[dof] = False
+            elif k > 0:
+                dofs.append(dof)
+                values.append(k)
+    return free, np.asarray(dofs, int), np.asarray(values, float)
 
 
 def modes(beam: Beam, n_modes: int | None = None, *, per_span: int = 100) -> ModalBasis:
     """The :class:`ModalBasis` of ``beam``: ``n_modes`` modes, or (``None``) every mode up to EN 1991-2's
     cut-off (at most :data:`MAX_MODES`); ``per_span`` elements per span (cubic elements: frequencies
     converge as h⁴); the tables at four points per element."""
-    return _solve(beam, n_modes, per_span)[0]
+    return solve(beam, n_modes, per_span)[0]
 
 
 MAX_MODES = 64
 
 
-def _solve(beam: Beam, n_modes, per_span: int, max_modes: int = MAX_MODES):
+def solve(beam: Beam, n_modes, per_span: int, max_modes: int = MAX_MODES):
     """``(ModalBasis, nodes, nodal shapes (2·nodes, n))``."""
     per_span = check_int("per_span", per_span, lower=2, upper=10_000)
-    nodes = _mesh(beam, per_span)
+    nodes = mesh(beam, per_span)
     K, M = assemble(beam, nodes)
-    free = np.ones(2 * nodes.size, bool)
-    for s in beam.supports:
-        i = int(np.argmin(np.abs(nodes - s.x)))
-        for dof, k in zip((2 * i, 2 * i + 1), s.stiffness):
-            if np.isinf(k):
-                free[dof] = False
-            else:
-                K[dof, dof] += k
+    free, springs, stiffness = constraints(beam, nodes)
+    np.add.at(K, (springs, springs), stiffness)
     Kf, Mf = K[np.ix_(free, free)], M[np.ix_(free, free)]
     dofs = int(free.sum())
     if n_modes is not None:
         n_modes = check_int("n_modes", n_modes, lower=1, upper=dofs)
-    f, vec = _lowest(Kf, Mf, max(3, n_modes or 0, min(8, dofs)))
+    f, vec = lowest(Kf, Mf, max(3, n_modes or 0, min(8, dofs)))
     f_cut = float(en1991.mode_cutoff(f[0], f[2])) if f.size >= 3 else np.inf
     count = n_modes
     while count is None:
         if f[-1] > f_cut or f.size >= min(max_modes, dofs):
             count = int(np.searchsorted(f, f_cut * (1 + 1e-12), side="right"))
         else:
-            f, vec = _lowest(Kf, Mf, min(2 * f.size, max_modes, dofs))
+            f, vec = lowest(Kf, Mf, min(2 * f.size, max_modes, dofs))
     full = np.zeros((2 * nodes.size, count))
     full[free] = vec[:, :count]
     # sign: the first nonzero deflection of each shape positive (a deterministic basis)
@@ -276,28 +292,28 @@ def modal_bridge(beam: Beam, n_modes: int | None = None, *, per_span: int = 100,
     points (default 40 per element: linear interpolation between them is within 1e-6 of the elements'
     cubics), the damping ratios ``beam.zeta``; ``reference`` [m]: where ``midspan`` is taken (default: the
     middle of the first span)."""
-    basis, nodes, full = _solve(beam, n_modes, per_span)
+    basis, nodes, full = solve(beam, n_modes, per_span)
     G = 40 * (nodes.size - 1) + 1 if grid is None else check_int("grid", grid, lower=2, upper=10**6)
     x = np.linspace(0.0, beam.length, G)
-    tables = _evaluate(nodes, full, x)
+    tables = evaluate(nodes, full, x)
     ref = beam.spans[0] / 2 if reference is None else float(reference)
     return ModalBridge(L=beam.length, omega=2 * np.pi * basis.frequencies, zeta=basis.zeta, phi=tables[0],
                        dphi=tables[1], ddphi=tables[2], reference=ref)
 
 
-def _evaluate(nodes, full, x):
+def evaluate(nodes, full, x):
     """The shapes, slopes and curvatures (3 × (len(x), n)) at ``x`` from each element's Hermite cubic."""
     e = np.clip(np.searchsorted(nodes, x, side="right") - 1, 0, nodes.size - 2)
     l = nodes[e + 1] - nodes[e]
     xi = (x - nodes[e]) / l
     out = []
     q = np.stack([full[2 * e + k] for k in range(4)], axis=1)  # (len(x), 4, n)
-    for B in _hermite(xi, l):  # (len(x), 4) each
+    for B in hermite(xi, l):  # (len(x), 4) each
         out.append(np.einsum("pk,pkn->pn", B, q))
     return tuple(out)
 
 
-def _lowest(K, M, count: int):
+def lowest(K, M, count: int):
     """The ``count`` lowest modes of ``K φ = ω² M φ``: frequencies [Hz] ascending and M-normalised vectors.
 
     Solved as ``M φ = (1/ω²) K φ`` for its largest eigenvalues: the Cholesky factor of K then carries
@@ -319,7 +335,7 @@ def _lowest(K, M, count: int):
 
 
 def _tabulate(nodes, full):
-    """The shapes and derivatives at four points per element (and the last node), by :func:`_evaluate`."""
+    """The shapes and derivatives at four points per element (and the last node), by :func:`evaluate`."""
     l = np.diff(nodes)
     grid = np.append((nodes[:-1, None] + np.arange(4)[None, :] / 4 * l[:, None]).ravel(), nodes[-1])
-    return grid, _evaluate(nodes, full, grid)
+    return grid, evaluate(nodes, full, grid)
