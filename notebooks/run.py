@@ -21,6 +21,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 QUICK_ENV = "VBI_JAX_QUICK"
 RUN_TIME = re.compile(r"^\*\*Run time:\*\*.*$", re.M)
+QUICK_CLAUSE = re.compile(r"^\*\*Run time:\*\*.*; ([^;]*?) with `VBI_JAX_QUICK=1`\.$", re.M)
 
 
 def notebooks(names=()) -> list[Path]:
@@ -59,10 +60,12 @@ def execute(path: Path, *, quick: bool, out: Path | None = None, timeout: int = 
         else:
             os.environ[QUICK_ENV] = previous
     if not quick:
+        first = next(c for c in nb.cells if c.cell_type == "markdown")
+        # the quick run's figure is not measured here: keep what the line said of it
+        said = QUICK_CLAUSE.search(first.source)
         stamp = (f"**Run time:** {seconds / 60:.1f} min for the full run ({seconds:.0f} s, measured by "
                  f"`python notebooks/run.py` on a {os.cpu_count()}-core {platform.machine()} CPU); "
-                 f"about a minute with `VBI_JAX_QUICK=1`.")
-        first = next(c for c in nb.cells if c.cell_type == "markdown")
+                 f"{said.group(1) if said else 'about a minute'} with `VBI_JAX_QUICK=1`.")
         first.source = RUN_TIME.sub(stamp, first.source)
     nb.metadata["vbi_jax"] = {"quick": quick, "wall_time_s": round(seconds, 1)}
     target = (out / path.name) if out is not None else path

@@ -26,6 +26,8 @@ def test_bench_quick_writes_json_and_markdown(tmp_path, capsys):
     assert res["ratios"]["hslm_envelope_s"]["value"] > 0 and "## EN 1991-2 envelope" in md
     assert res["envelope"].get("numba_agreement", 0.0) < 1e-9  # the floor computes the same peaks
     assert res["train_floor"].get("max_rel_diff", 0.0) < 1e-12  # the train's floor, the same trajectory
+    # the same span by FE and in closed form: the same crossing (the FE frequencies, the tables)
+    assert res["computed_modes"]["8-car train"]["body_acc_rel_diff"] < 1e-4 and "## Computed modes" in md
     assert "value_and_grad (forward mode" in capsys.readouterr().out
 
 

@@ -76,6 +76,7 @@ def test_relative_csv_paths_are_taken_from_the_config_file(tmp_path):
     ("[bridge]\nspans = [20.0]\nEI = 1e10\nmu = 1e4\n[[bridge.supports]]\nx = 0.0\nstiff = 1\n",
      "[bridge.supports]"),
     ("[bridge]\nspans = [0.0, 20.0]\nEI = 1e10\nmu = 1e4\n", "Beam.spans"),
+    ("[bridge]\nspans = [20.0]\nEI = 1e10\nmu = 1e4\nstatic_correction = 1\n", "static_correction must be true or false"),
 ])
 def test_malformed_values_are_refused_by_name(text, needle, tmp_path):
     (tmp_path / "s.toml").write_text(text)

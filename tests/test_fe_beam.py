@@ -183,21 +183,53 @@ def newmark_two_span(span, EI, mu, P, v, dt, duration, per_span=80):
 
 def test_a_moving_force_on_two_spans_converges_to_a_full_fe_newmark_solution():
     # The reference keeps every element DOF (no modal truncation), integrated by Newmark at the same step.
-    # The error is the modes left out: the deflection under a point load at the probe needs the higher
-    # modes' static share. With EN 1991-2's cut-off (30 Hz here: 4 modes) 1.7 % of the peak (the issue
-    # asks 1 %: the cut-off is set for deck accelerations), 8 modes 0.29 %, 16 modes 0.04 %.
+    # Without a correction the error is the modes left out: the deflection under a point load at the probe
+    # needs the higher modes' static share. With EN 1991-2's cut-off (30 Hz here: 4 modes) 1.7 % of the
+    # peak, 8 modes 0.29 %, 16 modes 0.04 %. With the static correction (the mode-acceleration method:
+    # the left-out modes' share from the full stiffness's influence line) the issue's 1 % with the
+    # cut-off's modes: measured 0.11 % (4 modes) and 0.017 % (8); what is left is those modes' inertia.
     span, P, v, dt = 20.0, 1e5, 40.0, 2e-4
     beam = fb.Beam(spans=(span, span), EI=EI, mu=MU)
     run = vj.Run(dt=dt, duration=2 * span / v + 0.5, n_modes=16)
     ref = None
-    for n_modes, tolerance in ((None, 0.02), (8, 0.004), (16, 0.0006)):
-        modal = fb.modal_bridge(beam, n_modes)  # None: the EN cut-off's modes, max(30 Hz, 1.5 f1, f3)
+    for n_modes, corrected, tolerance in ((None, False, 0.02), (8, False, 0.004), (16, False, 0.0006),
+                                          (None, True, 0.002), (8, True, 0.0004)):
+        # None: the EN cut-off's modes, max(30 Hz, 1.5 f1, f3)
+        modal = fb.modal_bridge(beam, n_modes, static_correction=corrected)
         traj = vj.simulate(vj.moving_force(P), modal, speed=v, run=run.replace(n_modes=modal.n_modes))
         mine = np.asarray(traj.midspan)  # w(10 m): the first span's middle (ModalBridge.reference)
         ref = newmark_two_span(span, EI, MU, P, v, dt, dt * (mine.size - 1)) if ref is None else ref
-        assert np.max(np.abs(mine - ref)) <= tolerance * np.max(np.abs(ref)), n_modes
-    assert modal.n_modes == 16 and fb.modal_bridge(beam).n_modes == 4
+        assert np.max(np.abs(mine - ref)) <= tolerance * np.max(np.abs(ref)), (n_modes, corrected)
+    assert modal.n_modes == 8 and fb.modal_bridge(beam).n_modes == 4
     assert np.min(ref) < 0 < np.max(ref)  # the far span's load lifts the first: a genuinely continuous beam
+
+
+def test_the_influence_line_is_the_closed_form_one():
+    # Maxwell: the deflection at midspan under a unit force at ξ is the deflection at ξ under a unit force
+    # at midspan, ξ(3L² − 4ξ²)/(48 EI) (simply supported) and ξ²(3L − 4ξ)/(48 EI) (fixed–fixed), ξ ≤ L/2.
+    # Cubic elements are exact for nodal loads, between the nodes too: 1e-9 of the peak is rounding
+    # (the stiffness' condition number at 20 elements).
+    L = 20.0
+    x = np.linspace(0.0, L / 2, 23)
+    fixed = (fb.Support(0.0, "fixed"), fb.Support(L, "fixed"))
+    for supports, exact in ((None, x * (3 * L**2 - 4 * x**2) / (48 * EI)), (fixed, x**2 * (3 * L - 4 * x) / (48 * EI))):
+        beam = fb.Beam(spans=(L,), EI=EI, mu=MU, supports=supports)
+        line = fb.influence_line(fb.discretise(beam, 20), L / 2, x)
+        np.testing.assert_allclose(line, exact, rtol=0, atol=1e-9 * np.max(exact))
+    # a vehicle on a corrected bridge: the correction is the left-out modes' share of the contact forces'
+    # static deflection, and the single run equals the batched one
+    modal = fb.modal_bridge(fb.Beam(spans=(L, L), EI=EI, mu=MU, zeta=0.01), 4, per_span=20, static_correction=True)
+    plain = replace(modal, influence=None)
+    run = vj.Run(dt=2e-4)
+    a = vj.simulate(vj.paper_bogie(), modal, vj.paper_pid(), speed=200 / 3.6, run=run)
+    b = vj.simulate(vj.paper_bogie(), plain, vj.paper_pid(), speed=200 / 3.6, run=run)
+    np.testing.assert_array_equal(np.asarray(a.body_acc), np.asarray(b.body_acc))  # the output only
+    share = np.asarray(a.midspan - b.midspan)
+    assert 0 < np.max(np.abs(share)) < 0.05 * np.max(np.abs(np.asarray(b.midspan)))
+    res = vj.sweep(vj.paper_bogie(), modal, vj.paper_pid(), np.asarray([200 / 3.6]), run=run, progress=False)
+    assert float(res.max_midspan[0]) == pytest.approx(float(np.max(np.abs(np.asarray(a.midspan)))), rel=1e-10)
+    with pytest.raises(ValueError, match="ModalBridge.influence must be"):
+        replace(modal, influence=np.zeros(3))
 
 
 def test_computed_modes_sweep_as_a_batch_and_refuse_too_many_modes():

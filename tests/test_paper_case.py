@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import vbi_jax as vj
-from vbi_jax.rollout import block_size
+from vbi_jax.rollout import block_size, loop_layout
 
 SPEED = 300 / 3.6
 
@@ -86,6 +86,11 @@ def test_blocked_time_loop_equals_the_flat_loop():
     sweeps and the tuner run one flat loop.  Same arithmetic in the same order: equal to rounding, for
     a step count that is not a whole number of blocks too (the last block runs past it)."""
     assert block_size(16, 22, 8) == 2 and block_size(16, 22, 4) == 4 and block_size(40, 22, 8) == 1
+    # The steps spread evenly over the fewest chunks the bound allows: 8001 steps under a bound of 1000
+    # are 9 chunks of 890 (in blocks of 2), not 9 of 1000 with 999 steps computed only to be dropped.
+    assert loop_layout(vj.Executor(chunk=1000), 8001, 22, 16, 8) == (890, 2)
+    assert loop_layout(vj.Executor(chunk=4854, block=1), 5000, 22, 16, 8) == (2500, 1)
+    assert loop_layout(vj.Executor(), 300, 22, 16, 8) == (300, 2)
     veh, br, c = vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid()
     crossing = vj.plan(veh, br, c, speed=SPEED, run=vj.Run(dt=1e-4, duration=0.8001, n_modes=4))  # 8001 steps
     blocked = vj.simulate(veh, br, c, speed=SPEED, run=vj.Run(dt=1e-4, duration=0.8001, n_modes=4))

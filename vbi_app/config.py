@@ -11,7 +11,8 @@ or key is refused with the list of accepted ones.  SI units, except ``speed_kmh`
     preset = "paper"                  # or L, E, I, mu, c, zeta [m, Pa, m⁴, kg/m, N·s/m², -], or a continuous
                                       # or damaged beam by finite elements (vbi_jax.fe_beam), its modes computed:
     # spans = [20.0, 20.0]            # [m]; EI [N·m²] and mu [kg/m]: a number or one per span; zeta; per_span;
-    # EI = 2.4e10                     # reference [m] (where midspan is taken; default the first span's middle)
+    # EI = 2.4e10                     # reference [m] (where midspan is taken; default the first span's middle);
+                                      # static_correction = true: midspan with the left-out modes' static share
     # mu = 15000.0
     # [[bridge.supports]]             # default: pinned at every span end; kind = pinned | fixed | spring | free,
     # x = 20.0                        # kv [N/m], kr [N·m/rad] for springs
@@ -70,7 +71,7 @@ VEHICLE_MODELS = {
     "moving_force": ("loads", "offsets"),
 }
 BRIDGE_KEYS = ("L", "E", "I", "mu", "c", "zeta")
-FE_BRIDGE_KEYS = ("spans", "EI", "mu", "zeta", "supports", "damage", "per_span", "reference")
+FE_BRIDGE_KEYS = ("spans", "EI", "mu", "zeta", "supports", "damage", "per_span", "reference", "static_correction")
 SUPPORT_KEYS = ("x", "kind", "kv", "kr")
 DAMAGE_KEYS = ("x0", "x1", "fraction")
 ACTUATOR_KEYS = ("force_limit", "tau", "period", "order", "rate_limit")
@@ -193,8 +194,11 @@ def _fe_bridge(table: dict, n_modes: int) -> vj.ModalBridge:
     beam = fe_beam.Beam(**values, supports=supports, damage=damage,
                         zeta=_scalar("[bridge]", "zeta", table.get("zeta", 0.0)))
     options = {k: table[k] for k in ("per_span",) if k in table}
+    correction = table.get("static_correction", False)
+    if not isinstance(correction, bool):
+        raise ValueError(f"[bridge] static_correction must be true or false, got {correction!r}")
     reference = None if "reference" not in table else _scalar("[bridge]", "reference", table["reference"])
-    return fe_beam.modal_bridge(beam, n_modes, reference=reference, **options)
+    return fe_beam.modal_bridge(beam, n_modes, reference=reference, static_correction=correction, **options)
 
 
 def _sensors(table: dict) -> vj.Sensors:

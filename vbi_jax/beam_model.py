@@ -103,13 +103,6 @@ class Model:
     reference: float = static_field(default=0.5)
 
 
-def element_index(n_elements: int) -> tuple[np.ndarray, np.ndarray]:
-    """The global DOF rows and columns (E, 4, 4) of each element's matrix entries."""
-    index = 2 * np.arange(n_elements)[:, None] + np.arange(4)[None, :]
-    shape = (n_elements, 4, 4)
-    return np.broadcast_to(index[:, :, None], shape), np.broadcast_to(index[:, None, :], shape)
-
-
 def model(beam: fe_beam.Beam, n_modes: int | None = None, *, per_span: int = 40, segments: int | None = None,
           grid: int | None = None, reference: float | None = None) -> Model:
     """Discretise ``beam`` (its own damage included as built) for :func:`modal_bridge`.
@@ -119,8 +112,8 @@ def model(beam: fe_beam.Beam, n_modes: int | None = None, *, per_span: int = 40,
     (default one per span); ``grid``: points of the tables (default 40 per element, as
     :func:`vbi_jax.fe_beam.modal_bridge`); ``reference`` [m]: where ``midspan`` is taken (default the
     middle of the first span)."""
-    basis, nodes, full = fe_beam.solve(beam, n_modes, per_span)
-    stiffness, mass = fe_beam.element_matrices(beam, nodes)
+    basis, disc, full = fe_beam.solve(beam, n_modes, per_span)
+    nodes = disc.nodes
     free, spring_dofs, springs = fe_beam.constraints(beam, nodes)
     free_index = np.flatnonzero(free)
     n_seg = len(beam.spans) if segments is None else check_int("segments", segments, lower=1, upper=nodes.size - 1)
@@ -135,10 +128,8 @@ def model(beam: fe_beam.Beam, n_modes: int | None = None, *, per_span: int = 40,
     tables = np.stack(fe_beam.evaluate(nodes, unit, x))  # (3, G, F)
     ref = beam.spans[0] / 2 if reference is None else float(reference)
     check_real("reference", ref, lower=0.0, upper=beam.length)
-    M = np.zeros((2 * nodes.size,) * 2)
-    np.add.at(M, element_index(nodes.size - 1), mass)
-    return Model(nodes, stiffness, segment, free_index, np.searchsorted(free_index, spring_dofs), springs,
-                 M[np.ix_(free_index, free_index)], tables, full[free_index], basis.zeta, n_segments=n_seg,
+    return Model(nodes, disc.stiffness, segment, free_index, np.searchsorted(free_index, spring_dofs), springs,
+                 disc.M, tables, full[free_index], basis.zeta, n_segments=n_seg,
                  edge=float(np.max(np.diff(nodes))) * EDGE,
                  n_modes=int(basis.frequencies.size), L=float(beam.length), reference=ref)
 
@@ -192,7 +183,7 @@ def eigen(fe: Model, params: Stiffness):
     """The lowest ``fe.n_modes`` modes for ``params``: ``ω`` (n,) [rad/s] and the mass-normalised shapes on
     the free DOFs (F, n)."""
     factors = element_factors(fe, params)
-    K = jnp.zeros((2 * fe.nodes.size,) * 2, factors.dtype).at[element_index(fe.nodes.size - 1)].add(
+    K = jnp.zeros((2 * fe.nodes.size,) * 2, factors.dtype).at[fe_beam.element_index(fe.nodes.size - 1)].add(
         factors[:, None, None] * jnp.asarray(fe.stiffness))[fe.free][:, fe.free]
     K = K.at[fe.spring_dofs, fe.spring_dofs].add(jnp.asarray(params.springs))
     M = jnp.asarray(fe.free_mass)

@@ -30,6 +30,9 @@ class ModalBridge:
       phi, dphi, ddphi: (G, n) mass-normalised shapes [1/√kg] and their slopes and curvatures on the even
         grid ``x_g = g·L/(G − 1)``.
       reference: where ``Trajectory.midspan`` is taken [m] (a continuous bridge's midspan may be a support).
+      influence: (G,) or None: the static deflection at ``reference`` under a unit upward force at each
+        grid point [m/N], every mode included (:func:`vbi_jax.fe_beam.influence_line`); where given,
+        ``midspan`` adds the static share of the modes a run leaves out (:func:`truncation_share`).
     """
 
     L: Any
@@ -39,6 +42,7 @@ class ModalBridge:
     dphi: Any
     ddphi: Any
     reference: Any
+    influence: Any = None
 
     RANGES = {"L": POSITIVE, "omega": POSITIVE, "zeta": NONNEGATIVE, "reference": NONNEGATIVE}
 
@@ -50,6 +54,9 @@ class ModalBridge:
                     np.shape(self.zeta) != (n,) or G < 2:
                 raise ValueError(f"ModalBridge: phi, dphi, ddphi must be (G ≥ 2, n) and omega, zeta (n,), got "
                                  f"{[np.shape(a) for a in (self.phi, self.dphi, self.ddphi, self.omega, self.zeta)]}")
+            if self.influence is not None and np.shape(self.influence) != (G,):
+                raise ValueError(f"ModalBridge.influence must be (G,) = ({G},) like the shape tables, got "
+                                 f"{np.shape(self.influence)}")
 
     @property
     def n_modes(self) -> int:
@@ -144,6 +151,25 @@ def tabulated(bridge: ModalBridge, table, n_modes: int, x):
     t = jnp.asarray(table)[:, :n_modes]
     inside = ((x >= 0) & (x <= bridge.L))[..., None]
     return jnp.where(inside, (1 - w) * t[i] + w * t[i + 1], 0.0)
+
+
+def truncation_share(bridge, n_modes: int, x, loads):
+    """The static deflection at ``bridge.reference`` [m] (...,) of the modes beyond the first ``n_modes``
+    under downward axle ``loads`` (..., m) [N] at ``x`` (..., m) [m] (zero off the deck): the
+    mode-acceleration method's correction,
+
+        −Σ_j R_j [G(x_ref, ξ_j) − Σ_{i ≤ n} φ_i(x_ref) φ_i(ξ_j) / ω_i²]
+
+    with ``G`` the :class:`ModalBridge`'s ``influence``.  Quasi-static: the left-out modes follow the
+    load without inertia or damping, which holds while they are well above the load's frequencies (the
+    EN 1991-2 cut-off's premise).  Zero for a bridge without an influence line."""
+    if not isinstance(bridge, ModalBridge) or bridge.influence is None:
+        return jnp.zeros(jnp.shape(loads)[:-1], jnp.result_type(loads))
+    omega2 = jnp.asarray(bridge.omega)[:n_modes] ** 2
+    at_ref = tabulated(bridge, bridge.phi, n_modes, jnp.asarray(bridge.reference, jnp.result_type(x)))
+    kept = tabulated(bridge, bridge.phi, n_modes, x) @ (at_ref / omega2)
+    full = tabulated(bridge, jnp.asarray(bridge.influence)[:, None], 1, x)[..., 0]
+    return -jnp.sum(loads * (full - kept), axis=-1)
 
 
 def deflection(bridge: Bridge, q, x):

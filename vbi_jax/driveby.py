@@ -157,14 +157,16 @@ def residual_and_jacobian(theta, start: beam_model.Stiffness, y, white: Whitenin
 
 
 def identify(sv: Survey, records: Records, start: beam_model.Stiffness, free: Sequence[str] = ("center", "fraction"),
-             *, iterations: int = 30, tolerance: float = 1e-6, progress: bool = False) -> Estimate:
+             *, iterations: int = 30, tolerance: float = 1e-6, progress: bool = False,
+             white: Whitening | None = None) -> Estimate:
     """Estimate the ``free`` fields of ``start`` from ``records`` by Levenberg–Marquardt on the whitened
     residual; converged when the linearised model promises, or a step achieves, less than ``tolerance``
-    of the cost (relative), stopped after ``iterations``; ``progress`` prints each iteration."""
+    of the cost (relative), stopped after ``iterations``; ``progress`` prints each iteration; ``white``:
+    the records' :func:`whitening` if already computed (it is a Cholesky factor of the signal's size)."""
     free = tuple(free)
     names, pack, unpack = _layout(start, free)
     _check_records(sv, records)
-    white = whitening(sv, len(records.seeds))
+    white = whitening(sv, len(records.seeds)) if white is None else white
     y = jnp.asarray(np.mean(records.signals, axis=0))
 
     def evaluate(theta):
@@ -252,16 +254,17 @@ def _scan_costs(centers, fraction, y, white: Whitening, crossing, fe, *, sv: Sur
     return jax.lax.map(one, centers)
 
 
-def scan(sv: Survey, records: Records, centers, width: float, fraction: float = 0.1) -> Scan:
+def scan(sv: Survey, records: Records, centers, width: float, fraction: float = 0.1,
+         white: Whitening | None = None) -> Scan:
     """Candidate damage centres (K,) [m] of one region of ``width`` [m]: at each, the severity fitted by
     :data:`SCAN_STEPS` Gauss–Newton steps from ``fraction``, and the cost there (compiled once per survey
-    and width)."""
+    and width); ``white`` as :func:`identify`."""
     centers = np.asarray(centers, float)
     check_positive("width", width)
     check_real("centers", centers, lower=width / 2, upper=sv.fe.L - width / 2)
     check_real("fraction", fraction, lower=0.0, upper=1.0, upper_open=True)
     _check_records(sv, records)
-    white = whitening(sv, len(records.seeds))
+    white = whitening(sv, len(records.seeds)) if white is None else white
     y = jnp.asarray(np.mean(records.signals, axis=0))
     frac, cost = _scan_costs(jnp.asarray(centers), jnp.asarray(float(fraction)), y, white, sv.crossing, sv.fe, sv=sv,
                              width=float(width))
@@ -274,12 +277,14 @@ def locate(sv: Survey, records: Records, centers, width: float, *, starts: int =
     cost, keeping the estimate of least cost (a symmetric bridge has a mirror-image minimum for every
     damage, which the crossing's direction separates only weakly); ``options`` go to :func:`identify`."""
     check_int("starts", starts, lower=1)
-    found = scan(sv, records, centers, width)
+    _check_records(sv, records)
+    white = whitening(sv, len(records.seeds))  # once for the scan and every start
+    found = scan(sv, records, centers, width, white=white)
     c = found.cost
     minima = [k for k in range(c.size) if (k == 0 or c[k] <= c[k - 1]) and (k == c.size - 1 or c[k] <= c[k + 1])]
     best = None
     for k in sorted(minima, key=lambda k: c[k])[:starts]:
         start = beam_model.damaged(sv.fe, found.centers[k], width, max(float(found.fraction[k]), 0.02))
-        est = identify(sv, records, start, ("center", "fraction"), **options)
+        est = identify(sv, records, start, ("center", "fraction"), white=white, **options)
         best = est if best is None or est.cost < best.cost else best
     return best

@@ -215,15 +215,19 @@ def element_matrices(beam: Beam, nodes: np.ndarray) -> tuple[np.ndarray, np.ndar
     return ke, me
 
 
-def assemble(beam: Beam, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Global stiffness and consistent mass (2·nodes, 2·nodes): DOFs (w, θ) per node."""
-    n = nodes.size
-    K, M = np.zeros((2 * n, 2 * n)), np.zeros((2 * n, 2 * n))
-    for e, (k, m) in enumerate(zip(*element_matrices(beam, nodes))):
-        idx = np.arange(2 * e, 2 * e + 4)
-        K[np.ix_(idx, idx)] += k
-        M[np.ix_(idx, idx)] += m
-    return K, M
+def element_index(n_elements: int) -> tuple[np.ndarray, np.ndarray]:
+    """The global DOF rows and columns (E, 4, 4) of each element's matrix entries."""
+    index = 2 * np.arange(n_elements)[:, None] + np.arange(4)[None, :]
+    shape = (n_elements, 4, 4)
+    return np.broadcast_to(index[:, :, None], shape), np.broadcast_to(index[:, None, :], shape)
+
+
+def assemble(elements: np.ndarray) -> np.ndarray:
+    """The global matrix (2·nodes, 2·nodes) of element matrices ``elements`` (E, 4, 4): DOFs (w, θ) per node."""
+    n = 2 * (elements.shape[0] + 1)
+    out = np.zeros((n, n))
+    np.add.at(out, element_index(elements.shape[0]), elements)
+    return out
 
 
 def constraints(beam: Beam, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -242,6 +246,44 @@ def constraints(beam: Beam, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     return free, np.asarray(dofs, int), np.asarray(values, float)
 
 
+class Discretisation(NamedTuple):
+    """A :class:`Beam` on its mesh: ``nodes`` (N,) [m]; the elements' ``stiffness`` and ``mass`` (E, 4, 4);
+    ``free`` (2N,) bool, the DOFs the supports leave free; ``K`` and ``M`` (F, F) on the free DOFs, the
+    support springs in ``K``."""
+
+    nodes: np.ndarray
+    stiffness: np.ndarray
+    mass: np.ndarray
+    free: np.ndarray
+    K: np.ndarray
+    M: np.ndarray
+
+
+def discretise(beam: Beam, per_span: int) -> Discretisation:
+    """``beam`` with ``per_span`` cubic elements per span (:func:`mesh`), its supports applied."""
+    per_span = check_int("per_span", per_span, lower=2, upper=10_000)
+    nodes = mesh(beam, per_span)
+    stiffness, mass = element_matrices(beam, nodes)
+    K, M = assemble(stiffness), assemble(mass)
+    free, springs, values = constraints(beam, nodes)
+    np.add.at(K, (springs, springs), values)
+    return Discretisation(nodes, stiffness, mass, free, K[np.ix_(free, free)], M[np.ix_(free, free)])
+
+
+def influence_line(disc: Discretisation, at: float, x) -> np.ndarray:
+    """The static deflection at ``at`` [m] under a unit upward force at each of ``x`` (P,) [m]: (P,) [m/N].
+
+    By Maxwell's reciprocity it is the deflection along ``x`` under a unit force at ``at``: one solve
+    with the full stiffness (every mode, no truncation), exact for cubic elements between the nodes."""
+    nodes = disc.nodes
+    e = int(np.clip(np.searchsorted(nodes, at, side="right") - 1, 0, nodes.size - 2))
+    load = np.zeros(2 * nodes.size)
+    load[2 * e:2 * e + 4] = hermite(np.asarray([(at - nodes[e]) / (nodes[e + 1] - nodes[e])]), nodes[e + 1] - nodes[e])[0][0]
+    full = np.zeros((2 * nodes.size, 1))
+    full[disc.free, 0] = scipy.linalg.solve(disc.K, load[disc.free], assume_a="pos")
+    return evaluate(nodes, full, np.asarray(x, float))[0][:, 0]
+
+
 def modes(beam: Beam, n_modes: int | None = None, *, per_span: int = 100) -> ModalBasis:
     """The :class:`ModalBasis` of ``beam``: ``n_modes`` modes, or (``None``) every mode up to EN 1991-2's
     cut-off (at most :data:`MAX_MODES`); ``per_span`` elements per span (cubic elements: frequencies
@@ -253,13 +295,9 @@ MAX_MODES = 64
 
 
 def solve(beam: Beam, n_modes, per_span: int, max_modes: int = MAX_MODES):
-    """``(ModalBasis, nodes, nodal shapes (2·nodes, n))``."""
-    per_span = check_int("per_span", per_span, lower=2, upper=10_000)
-    nodes = mesh(beam, per_span)
-    K, M = assemble(beam, nodes)
-    free, springs, stiffness = constraints(beam, nodes)
-    np.add.at(K, (springs, springs), stiffness)
-    Kf, Mf = K[np.ix_(free, free)], M[np.ix_(free, free)]
+    """``(ModalBasis, Discretisation, nodal shapes (2·nodes, n))``."""
+    disc = discretise(beam, per_span)
+    nodes, free, Kf, Mf = disc.nodes, disc.free, disc.K, disc.M
     dofs = int(free.sum())
     if n_modes is not None:
         n_modes = check_int("n_modes", n_modes, lower=1, upper=dofs)
@@ -282,23 +320,28 @@ def solve(beam: Beam, n_modes, per_span: int, max_modes: int = MAX_MODES):
         np.asarray(beam.zeta, float)[:count]
     if zeta.shape != (count,):
         raise ValueError(f"Beam.zeta must be one number or one per mode (at least {count}), got {np.shape(beam.zeta)}")
-    return ModalBasis(f[:count], grid, *tables, f_cut, np.array(zeta)), nodes, full
+    return ModalBasis(f[:count], grid, *tables, f_cut, np.array(zeta)), disc, full
 
 
 def modal_bridge(beam: Beam, n_modes: int | None = None, *, per_span: int = 100, grid: int | None = None,
-                 reference: float | None = None) -> ModalBridge:
+                 reference: float | None = None, static_correction: bool = False) -> ModalBridge:
     """A :class:`~vbi_jax.bridge.ModalBridge` of ``beam``'s :func:`modes` for :func:`vbi_jax.simulate`,
     :func:`~vbi_jax.sweep` and the tuner: the shapes, slopes and curvatures on an even grid of ``grid``
     points (default 40 per element: linear interpolation between them is within 1e-6 of the elements'
     cubics), the damping ratios ``beam.zeta``; ``reference`` [m]: where ``midspan`` is taken (default: the
-    middle of the first span)."""
-    basis, nodes, full = solve(beam, n_modes, per_span)
+    middle of the first span).  ``static_correction``: tabulate the reference's :func:`influence_line` too,
+    so that ``midspan`` adds the static share of the modes the run leaves out (the mode-acceleration
+    method, :func:`vbi_jax.bridge.truncation_share`)."""
+    basis, disc, full = solve(beam, n_modes, per_span)
+    nodes = disc.nodes
     G = 40 * (nodes.size - 1) + 1 if grid is None else check_int("grid", grid, lower=2, upper=10**6)
     x = np.linspace(0.0, beam.length, G)
     tables = evaluate(nodes, full, x)
     ref = beam.spans[0] / 2 if reference is None else float(reference)
+    check_real("reference", ref, lower=0.0, upper=beam.length)
     return ModalBridge(L=beam.length, omega=2 * np.pi * basis.frequencies, zeta=basis.zeta, phi=tables[0],
-                       dphi=tables[1], ddphi=tables[2], reference=ref)
+                       dphi=tables[1], ddphi=tables[2], reference=ref,
+                       influence=influence_line(disc, ref, x) if static_correction else None)
 
 
 def evaluate(nodes, full, x):

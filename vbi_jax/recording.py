@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from functools import partial
 from typing import Any, NamedTuple, Sequence
 
 import jax
@@ -203,6 +204,14 @@ def predict(sv: Survey, params: beam_model.Stiffness, crossing=None, fe: beam_mo
     return combine(sv, raw_signals(sv, traj))
 
 
+@partial(jax.jit, static_argnames=("sv",))
+def _model_raw(sv: Survey, params: beam_model.Stiffness, crossing, fe: beam_model.Model) -> jnp.ndarray:
+    """The model's raw sensor samples (samples, sensors) on ``crossing`` for ``params``: compiled once per
+    survey layout (``crossing`` and ``fe`` are arguments, not constants of the program)."""
+    traj = rollout(dataclasses.replace(crossing, bridge=beam_model.modal_bridge(fe, params)), History(), FLAT)
+    return raw_signals(sv, traj)
+
+
 class Records(NamedTuple):
     """Crossings recorded at a survey's speed: ``raw`` (C, samples, sensors) the sensors' samples and
     ``signals`` (C, Q) the survey's signal of each [m/s²]; ``seeds`` (C,) their noise."""
@@ -243,8 +252,7 @@ def rail(sv: Survey, records: Records, params: beam_model.Stiffness | None = Non
     check_real("band", np.array([lo, hi]), lower=0.0, lower_open=True)
     lead = int(np.argmax(np.ravel(np.asarray(sv.crossing.vehicle.assemble().lead, float))))
     params = beam_model.as_built(sv.fe) if params is None else params
-    model = jax.jit(lambda p, c, fe: raw_signals(sv, rollout(dataclasses.replace(c, bridge=beam_model.modal_bridge(
-        fe, p)), History(), FLAT)))(params, sv.crossing, sv.fe)
+    model = _model_raw(sv, params, sv.crossing, sv.fe)
     curvature = (np.mean(records.raw, axis=0)[:, lead] - np.asarray(model)[:, lead]) / float(sv.crossing.speed) ** 2
     # less its mean: the sensor's bias (a level rail's curvature averages to nearly zero over the record),
     # which integrated twice would be a rail error of b/v²·(λ_max/2π)², millimetres at the band's long end

@@ -61,7 +61,8 @@ class Executor:
     sequential executor (:func:`block_size`); ``None`` chooses by size (2 for the paper case, 1.25×
     faster than a flat loop), 1 is one flat loop — the faster under ``vmap`` or forward-mode
     tangents, where the buffers outgrow that limit anyway.  ``unroll``: ``scan`` unroll of a flat loop.
-    ``chunk``: steps tabulated at once (``None``: bounded by :data:`CHUNK_ELEMENTS`).  ``remat``:
+    ``chunk``: at most this many steps tabulated at once (``None``: bounded by :data:`CHUNK_ELEMENTS`); the
+    steps are spread evenly over the chunks this takes.  ``remat``:
     rematerialise each step in reverse mode (only the carry is stored per step); ``False`` stores every
     step's intermediates (a benchmarking choice)."""
 
@@ -173,10 +174,13 @@ class Loop(NamedTuple):
 
 
 def loop_layout(executor: Executor, n_steps: int, per_stage: int, record_size: int, itemsize: int):
-    """``(chunk, inner)``: steps per chunk (a whole number of blocks) and per block of the loop."""
-    chunk = executor.chunk if executor.chunk is not None else max(1, min(n_steps, CHUNK_ELEMENTS // (2 * per_stage)))
-    chunk = min(chunk, n_steps)
+    """``(chunk, inner)``: steps per chunk (a whole number of blocks) and per block of the loop.  The
+    chunks are as even as blocks allow: with the bound alone, 5000 steps under a 4854-step bound would be
+    two chunks of 4854, and 4708 steps computed only to be dropped."""
+    bound = executor.chunk if executor.chunk is not None else max(1, CHUNK_ELEMENTS // (2 * per_stage))
+    bound = min(bound, n_steps)
     inner = block_size(record_size, per_stage, itemsize) if executor.block is None else executor.block
+    chunk = -(-n_steps // -(-n_steps // bound))  # n_steps over the fewest chunks of at most ``bound`` steps
     return -(-chunk // inner) * inner, inner  # whole blocks: the few steps past n_steps are computed and dropped
 
 

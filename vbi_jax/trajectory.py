@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from .admissible import status_name
-from .bridge import deflection, reference_point
+from .bridge import deflection, reference_point, truncation_share
 from .coupled import CoupledSystem, dynamics, geometry_fast
 from .params import Bridge
 from .validate import is_concrete
@@ -111,7 +111,8 @@ class Trajectory(NamedTuple):
     actuator's extension from equilibrium (``b_j − z_j`` or the secondary deflection); ``bump_force``
     (T, n_u) [N] the bump stop's force along each actuator's line (zeros without one); ``modal`` q, ``modal_vel``
     q̇ and ``modal_acc`` q̈ (T, n), so :meth:`deflection` and :meth:`deck_acceleration` give w(x, t) and
-    ẅ(x, t); ``midspan`` w(L/2, t) (T,) [m] (a ModalBridge's: at its ``reference``); ``bridge`` the span; ``status`` (int32): the
+    ẅ(x, t); ``midspan`` w(L/2, t) (T,) [m] (a ModalBridge's: at its ``reference``, with the left-out modes' static
+    share where it has an influence line); ``bridge`` the span; ``status`` (int32): the
     :data:`STATUS` code of the run (0 ``ok``, 1 ``non-finite``, 2 ``out of bounds``: a suspension
     stroke above :data:`MAX_STROKE` or a midspan deflection above :data:`MAX_DEFLECTION_RATIO` × L) and
     ``failed_step`` (int32) the first sample where it happened (−1: none).  :meth:`check` raises
@@ -223,7 +224,9 @@ def from_records(system: CoupledSystem, records, ks, dt, actuator) -> Trajectory
         demand=actuator.saturate(raw), raw_demand=raw, actuator_power=force * ev.actuator_rate,
         actuator_stroke=ev.actuator_stroke, bump_force=ev.bump_force, modal=q,
         modal_vel=qd, modal_acc=ev.xdot[:, 2 * nb + n:],
-        midspan=deflection(bridge, q, jnp.asarray([reference_point(bridge)], records.dtype))[:, 0], vehicle_disp=r,
+        midspan=deflection(bridge, q, jnp.asarray([reference_point(bridge)], records.dtype))[:, 0]
+        + truncation_share(bridge, n, system.speed * t[:, None] + system.lead[None, :], ev.contact_force),
+        vehicle_disp=r,
         vehicle_vel=rd, vehicle_acc=rdd, car_disp=car_signals(plant, r), car_acc=car_signals(plant, rdd),
         primary_deflection=ev.primary_deflection, secondary_deflection=ev.secondary_deflection, bridge=bridge,
         status=None, failed_step=None)  # a chunk's status is the rollout's to reduce

@@ -24,6 +24,7 @@ import jax
 from .case import DT, N_MODES, STEPS
 from .compile import compile_section
 from .envelope import envelope_section
+from .modal import computed_modes_section
 from .train_floor import train_floor_section
 from .profile import memory_section, profile_section
 from .report import ratios, write_bench
@@ -58,6 +59,7 @@ def run_bench(full: bool = False, repeats: int | None = None, log: Callable[[str
              ("tuning", lambda: tuning_section(full)),
              ("compile", lambda: compile_section(full)),
              ("train_floor", lambda: train_floor_section(repeats)),
+             ("computed_modes", lambda: computed_modes_section(repeats)),
              ("envelope", lambda: envelope_section(repeats, full))]
     for name, fn in steps:
         t0 = time.perf_counter()

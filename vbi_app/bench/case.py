@@ -19,5 +19,7 @@ GOALS = {
     "compile_simulate_s": ("cold compile of simulate, paper case [s] (a fresh process, no cache)", "<=", 2.0),
     "compile_train_sweep_s": ("cold compile of a sweep of the 8-car train [s]", "<=", 10.0),
     "train_over_floor": ("8-car train: simulate per step / the numba floor of the same equations", "<=", 2.0),
+    "computed_modes_train": ("8-car train: per step on computed modes (FE) / on the closed-form ones, same modes",
+                             "<=", 1.2),
     "hslm_envelope_s": ("HSLM-A1…A10 × 65 speeds, 20 m span, 3 modes, moving forces, warm [s]", "<=", 3.0),
 }

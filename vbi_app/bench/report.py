@@ -10,6 +10,7 @@ from vbi_jax import io
 from .case import DT, GOALS, STEPS
 from .compile import compile_lines
 from .envelope import envelope_lines
+from .modal import computed_modes_lines
 from .train_floor import train_floor_lines
 
 
@@ -43,6 +44,7 @@ def ratios(res: dict) -> dict:
         "compile_simulate_s": res.get("compile", {}).get("simulate, paper bogie", {}).get("compile_s"),
         "compile_train_sweep_s": res.get("compile", {}).get("sweep, 8-car train, 8 speeds", {}).get("compile_s"),
         "train_over_floor": res.get("train_floor", {}).get("ratio"),
+        "computed_modes_train": res.get("computed_modes", {}).get("8-car train", {}).get("ratio"),
         "hslm_envelope_s": res.get("envelope", {}).get("jax", {}).get("min"),
     }
     out = {"floor_us_per_step": {"label": "compiled scalar floor used for the ratios [µs/step]", "value": floor}}
@@ -236,6 +238,9 @@ def markdown(res: dict) -> str:
     if "train_floor" in res:
         envelope_part = ["## The 8-car train against its floor", ""] + train_floor_lines(res["train_floor"]) + [""] \
             + envelope_part
+    if "computed_modes" in res:
+        envelope_part = ["## Computed modes against closed-form ones", ""] + computed_modes_lines(res["computed_modes"]) \
+            + [""] + envelope_part
     return "\n".join(_header(res) + _baseline_lines(res) + _sweep_lines(res) + compile_part + envelope_part
                       + profile_lines(res) + _scaling_memory_lines(res) + _precision_tuning_lines(res))
 
