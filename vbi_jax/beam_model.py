@@ -114,8 +114,7 @@ def model(beam: fe_beam.Beam, n_modes: int | None = None, *, per_span: int = 40,
     middle of the first span)."""
     basis, disc, full = fe_beam.solve(beam, n_modes, per_span)
     nodes = disc.nodes
-    free, spring_dofs, springs = fe_beam.constraints(beam, nodes)
-    free_index = np.flatnonzero(free)
+    free_index = np.flatnonzero(disc.free)
     n_seg = len(beam.spans) if segments is None else check_int("segments", segments, lower=1, upper=nodes.size - 1)
     middle = (nodes[:-1] + nodes[1:]) / 2
     if segments is None:
@@ -128,7 +127,7 @@ def model(beam: fe_beam.Beam, n_modes: int | None = None, *, per_span: int = 40,
     tables = np.stack(fe_beam.evaluate(nodes, unit, x))  # (3, G, F)
     ref = beam.spans[0] / 2 if reference is None else float(reference)
     check_real("reference", ref, lower=0.0, upper=beam.length)
-    return Model(nodes, disc.stiffness, segment, free_index, np.searchsorted(free_index, spring_dofs), springs,
+    return Model(nodes, disc.stiffness, segment, free_index, np.searchsorted(free_index, disc.spring_dofs), disc.springs,
                  disc.M, tables, full[free_index], basis.zeta, n_segments=n_seg,
                  edge=float(np.max(np.diff(nodes))) * EDGE,
                  n_modes=int(basis.frequencies.size), L=float(beam.length), reference=ref)

@@ -248,13 +248,15 @@ def constraints(beam: Beam, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
 
 class Discretisation(NamedTuple):
     """A :class:`Beam` on its mesh: ``nodes`` (N,) [m]; the elements' ``stiffness`` and ``mass`` (E, 4, 4);
-    ``free`` (2N,) bool, the DOFs the supports leave free; ``K`` and ``M`` (F, F) on the free DOFs, the
-    support springs in ``K``."""
+    ``free`` (2N,) bool, the DOFs the supports leave free; ``spring_dofs`` (P,) and ``springs`` (P,) the finite
+    support springs (:func:`constraints`); ``K`` and ``M`` (F, F) on the free DOFs, the springs in ``K``."""
 
     nodes: np.ndarray
     stiffness: np.ndarray
     mass: np.ndarray
     free: np.ndarray
+    spring_dofs: np.ndarray
+    springs: np.ndarray
     K: np.ndarray
     M: np.ndarray
 
@@ -267,7 +269,7 @@ def discretise(beam: Beam, per_span: int) -> Discretisation:
     K, M = assemble(stiffness), assemble(mass)
     free, springs, values = constraints(beam, nodes)
     np.add.at(K, (springs, springs), values)
-    return Discretisation(nodes, stiffness, mass, free, K[np.ix_(free, free)], M[np.ix_(free, free)])
+    return Discretisation(nodes, stiffness, mass, free, springs, values, K[np.ix_(free, free)], M[np.ix_(free, free)])
 
 
 def influence_line(disc: Discretisation, at: float, x) -> np.ndarray:

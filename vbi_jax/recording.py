@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from functools import partial
 from typing import Any, NamedTuple, Sequence
 
 import jax
@@ -195,21 +194,21 @@ def combine(sv: Survey, raw) -> jnp.ndarray:
     return jnp.sum(jnp.asarray(sv.weights)[None, :] * raw[sv.rows, sv.axles], axis=1)
 
 
+def _model_raw(sv: Survey, params: beam_model.Stiffness, crossing, fe: beam_model.Model) -> jnp.ndarray:
+    """The model's raw sensor samples (samples, sensors) on ``crossing`` for ``params``."""
+    traj = rollout(dataclasses.replace(crossing, bridge=beam_model.modal_bridge(fe, params)), History(), FLAT)
+    return raw_signals(sv, traj)
+
+
+_compiled_model_raw = jax.jit(_model_raw, static_argnames=("sv",))
+""":func:`_model_raw` compiled once per survey layout (``crossing`` and ``fe`` arguments, not constants)."""
+
+
 def predict(sv: Survey, params: beam_model.Stiffness, crossing=None, fe: beam_model.Model | None = None) -> jnp.ndarray:
     """The noise-free signal (Q,) [m/s²] on the smooth rail for the bridge ``params`` (differentiable; pass
     ``crossing`` and ``fe`` as arguments of your jitted function, default ``sv.crossing`` and ``sv.fe``)."""
-    crossing = sv.crossing if crossing is None else crossing
-    bridge = beam_model.modal_bridge(sv.fe if fe is None else fe, params)
-    traj = rollout(dataclasses.replace(crossing, bridge=bridge), History(), FLAT)
-    return combine(sv, raw_signals(sv, traj))
-
-
-@partial(jax.jit, static_argnames=("sv",))
-def _model_raw(sv: Survey, params: beam_model.Stiffness, crossing, fe: beam_model.Model) -> jnp.ndarray:
-    """The model's raw sensor samples (samples, sensors) on ``crossing`` for ``params``: compiled once per
-    survey layout (``crossing`` and ``fe`` are arguments, not constants of the program)."""
-    traj = rollout(dataclasses.replace(crossing, bridge=beam_model.modal_bridge(fe, params)), History(), FLAT)
-    return raw_signals(sv, traj)
+    return combine(sv, _model_raw(sv, params, sv.crossing if crossing is None else crossing,
+                                  sv.fe if fe is None else fe))
 
 
 class Records(NamedTuple):
@@ -252,7 +251,7 @@ def rail(sv: Survey, records: Records, params: beam_model.Stiffness | None = Non
     check_real("band", np.array([lo, hi]), lower=0.0, lower_open=True)
     lead = int(np.argmax(np.ravel(np.asarray(sv.crossing.vehicle.assemble().lead, float))))
     params = beam_model.as_built(sv.fe) if params is None else params
-    model = _model_raw(sv, params, sv.crossing, sv.fe)
+    model = _compiled_model_raw(sv, params, sv.crossing, sv.fe)
     curvature = (np.mean(records.raw, axis=0)[:, lead] - np.asarray(model)[:, lead]) / float(sv.crossing.speed) ** 2
     # less its mean: the sensor's bias (a level rail's curvature averages to nearly zero over the record),
     # which integrated twice would be a rail error of b/v²·(λ_max/2π)², millimetres at the band's long end

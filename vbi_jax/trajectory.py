@@ -215,17 +215,18 @@ def from_records(system: CoupledSystem, records, ks, dt, actuator) -> Trajectory
     r, rd, q, qd = xs[:, :nb], xs[:, nb:2 * nb], xs[:, 2 * nb:2 * nb + n], xs[:, 2 * nb + n:]
     rdd = ev.body_acc
     static = system.static_loads[None, :]
+    positions = system.speed * t[:, None] + system.lead[None, :]  # ξ_j (B, m) [m]
     return Trajectory(
         t=t, body_disp=lead_body(plant, r, 0), body_pitch=lead_body(plant, r, 1), body_vel=lead_body(plant, rd, 0),
         body_acc=lead_body(plant, rdd, 0), body_pitch_acc=lead_body(plant, rdd, 1), point_disp=ev.kin.point_disp,
         point_vel=ev.kin.point_vel, wheel_disp=ev.kin.wheel_disp, wheel_vel=ev.kin.wheel_vel,
-        wheel_acc=ev.wheel_acc, axle_position=system.speed * t[:, None] + system.lead[None, :], on_span=ev.on_span,
+        wheel_acc=ev.wheel_acc, axle_position=positions, on_span=ev.on_span,
         contact_force=ev.contact_force, wheel_load_ratio=(ev.contact_force - static) / static, force=force,
         demand=actuator.saturate(raw), raw_demand=raw, actuator_power=force * ev.actuator_rate,
         actuator_stroke=ev.actuator_stroke, bump_force=ev.bump_force, modal=q,
         modal_vel=qd, modal_acc=ev.xdot[:, 2 * nb + n:],
         midspan=deflection(bridge, q, jnp.asarray([reference_point(bridge)], records.dtype))[:, 0]
-        + truncation_share(bridge, n, system.speed * t[:, None] + system.lead[None, :], ev.contact_force),
+        + truncation_share(bridge, n, positions, ev.contact_force),
         vehicle_disp=r,
         vehicle_vel=rd, vehicle_acc=rdd, car_disp=car_signals(plant, r), car_acc=car_signals(plant, rdd),
         primary_deflection=ev.primary_deflection, secondary_deflection=ev.secondary_deflection, bridge=bridge,
