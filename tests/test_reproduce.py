@@ -164,6 +164,9 @@ def test_a_stage_reports_progress_with_an_eta_and_its_compile_time(monkeypatch, 
                                             log=lines.append)
     beats = [line for line in lines if "eta" in line]
     assert len(beats) >= 2 and "reproduce paper (1/1)" in beats[0] and "(last run: 100 s)" in beats[0]
+    late = []  # a stage that overruns its last run's time says so instead of an ETA of 0 s
+    list(reproduce.run(["paper"], {"paper": tmp_path}, expected={"paper": 0.05}, log=late.append))
+    assert any("eta unknown: 0 s past the last run's 0 s" in line for line in late), late
     assert timing.wall >= 0.35 and 0 < timing.compile < timing.wall and paths == [tmp_path / "a"]
     assert "| paper |" in reproduce.table([timing]) and "| total |" in reproduce.table([timing])
     # the times are kept for the next run's ETAs, merged with stages timed earlier
@@ -176,3 +179,54 @@ def test_reproduce_refuses_an_unknown_stage_in_one_line(capsys):
     assert main(["reproduce", "--only", "paper,nosuch"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--only takes stage names" in err[0]
+
+
+def test_lanes_balance_the_stages_expected_times():
+    from vbi_app import reproduce
+
+    times = {"paper": 80.0, "tuning": 210.0, "rough_track": 180.0, "control": 750.0, "train": 650.0, "hslm": 5.0}
+    two = reproduce.lanes(reproduce.STAGES, 2, times)
+    assert sorted(s for lane in two for s in lane) == sorted(reproduce.STAGES) and len(two) == 2
+    loads = [sum(times[s] for s in lane) for lane in two]
+    assert max(loads) <= 0.55 * sum(times.values())  # the longest stage first onto the lighter lane
+    assert all(list(lane) == sorted(lane, key=reproduce.STAGES.index) for lane in two)  # each in STAGES order
+    assert reproduce.lanes(reproduce.STAGES, 1, times) == [reproduce.STAGES]
+    assert reproduce.lanes(("paper", "hslm"), 8) == [("paper",), ("hslm",)]  # no empty lane; TYPICAL_S weights
+    assert reproduce.available_cores() >= 1
+
+
+def test_lanes_run_as_processes_of_their_own(tmp_path):
+    import sys
+
+    from vbi_app import reproduce
+
+    def command(lane, path):
+        # a lane's process: prints, writes its stages' times as a lane of `vbi-jax reproduce` does; "train" fails
+        code = ("import sys; from vbi_app import reproduce as r; lane = sys.argv[1].split(','); print('ran', *lane); "
+                "r.write_timings(sys.argv[2], [r.Timing(s, 1.5, 0.5) for s in lane]); "
+                "sys.exit(3 if 'train' in lane else 0)")
+        return [sys.executable, "-c", code, ",".join(lane), str(path)]
+
+    lines = []
+    timings, failed = reproduce.run_lanes([("paper", "hslm"), ("tuning",)], command, log=lines.append)
+    assert [t.stage for t in timings] == ["paper", "tuning", "hslm"] and failed == []
+    assert "ran paper hslm" in lines and "ran tuning" in lines
+    table = reproduce.table(timings, 2.0, 2)
+    assert "| total of the stages | 4 |" in table and "| elapsed (2 lanes in parallel) | 2 |" in table
+    timings, failed = reproduce.run_lanes([("paper",), ("train",)], command, log=lines.append)
+    assert failed == ["lane train exited with status 3"] and [t.stage for t in timings] == ["paper", "train"]
+
+
+def test_a_lanes_command_line_runs_its_stages_with_the_same_options():
+    from vbi_app import commands
+    from vbi_app.cli import build_parser
+
+    args = build_parser().parse_args(["--float32", "reproduce", "--quick", "--train-out", "x/t", "--jobs", "2"])
+    argv = commands.lane_command(args, ("control", "train"), "lane.json")
+    assert argv[1:3] == ["-m", "vbi_app"]
+    child = build_parser().parse_args(argv[3:])
+    assert child.float32 and child.quick and child.only == "control,train" and child.jobs == 1
+    assert child.train_out == "x/t" and child.out == args.out and child.lane_timings == "lane.json"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["reproduce", "--jobs", "two"])
+    assert main(["reproduce", "--jobs", "0"]) == 2

@@ -169,8 +169,17 @@ def test_monte_carlo_statistics_over_seeded_samples():
     one = vj.summary(vj.simulate(BOGIE, BRIDGE, vj.paper_pid(), speed=250 / 3.6, run=vj.Run(dt=4e-4, approach=30.0),
                                  track=ir.sample("german", level="low", seed=9)), window=tuple(ens.sweep.rms_window[2]))
     assert ens.samples["rms_body_acc_wk"][2] == pytest.approx(one["rms_body_acc_wk"], rel=1e-9)
-    again = mc.rough_track(BOGIE, BRIDGE, vj.paper_pid(), 250 / 3.6, **kw)
+    # the smooth crossing as one more entry of the same sweep: the samples unchanged, the smooth entry equal
+    # to a sweep without track (to 1e-9: a different chunk layout of the loop changes the sums' order)
+    again = mc.rough_track(BOGIE, BRIDGE, vj.paper_pid(), 250 / 3.6, smooth=True, **kw)
     np.testing.assert_array_equal(again.samples["sperling_wz"], ens.samples["sperling_wz"])
+    assert ens.smooth is None and again.sweep.status.shape == (5,)
+    flat = mc.samples_of(vj.sweep(BOGIE, BRIDGE, vj.paper_pid(), 250 / 3.6, run=kw["run"], progress=False))
+    for m in mc.SUMMARISED:
+        assert again.smooth[m] == pytest.approx(float(flat[m][0]), rel=1e-9), m
+    assert again.smooth["rms_body_acc_wk"] < 0.5 * ens.stats["rms_body_acc_wk"]["min"]
+    with pytest.raises(ValueError, match="smooth must be True or False"):
+        mc.rough_track(BOGIE, BRIDGE, vj.paper_pid(), 250 / 3.6, smooth=1)
     assert "±" in ens.describe("sperling_wz")
     assert set(mc.comfort_labels(ens.stats)) == {"sperling_comfort", "sperling_quality", "en12299_class",
                                                   "iso2631_reactions"}

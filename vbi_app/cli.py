@@ -226,6 +226,10 @@ def _reproduce_parser(sub) -> None:
     r.add_argument("--skip", default=None, metavar="STAGES", help="run every stage but these (comma-separated)")
     r.add_argument("--quick", action="store_true",
                    help="smoke test: dt = 4e-4 s, 15 sweep speeds, no SMC gain search, two tuning iterations")
+    r.add_argument("--jobs", type=int, default=None,
+                   help="stages run in parallel, each lane in a process of its own (default: the cores available; "
+                        "1 runs them one after another in this process)")
+    r.add_argument("--lane-timings", default=None, help=argparse.SUPPRESS)  # a lane's process: its stages' times
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -332,17 +333,41 @@ def reproduce_all(args) -> int:
     outs = {"paper": args.out, "tuning": args.tuning_out, "rough_track": args.rough_out, "control": args.control_out,
             "train": args.train_out, "hslm": args.hslm_out}
     stages = reproduce.select(args.only, args.skip)
+    jobs = reproduce.available_cores() if args.jobs is None else check_int("--jobs", args.jobs, lower=1, upper=64)
     timings_file = Path(args.out).parent / "timings.json"  # results/timings.json by default
-    timings = []
-    for stage, paths, timing in reproduce.run(stages, outs, quick=args.quick,
-                                              expected=reproduce.previous_timings(timings_file),
-                                              log=lambda line: print(line, file=sys.stderr, flush=True)):
-        print(f"{stage}: wrote " + ", ".join(str(p) for p in paths), flush=True)
-        timings.append(timing)
-    print(reproduce.table(timings))
+    expected = reproduce.previous_timings(timings_file)
+    groups = reproduce.lanes(stages, jobs, expected)
+    started = time.perf_counter()
+    if len(groups) > 1:
+        timings, failed = reproduce.run_lanes(groups, lambda lane, path: lane_command(args, lane, path),
+                                              log=lambda line: print(line, flush=True))
+        if failed:
+            print("vbi-jax reproduce: " + "; ".join(failed) + " (the other lanes' folders are whole)", file=sys.stderr)
+            return 1
+    else:
+        timings = []
+        for stage, paths, timing in reproduce.run(stages, outs, quick=args.quick, expected=expected,
+                                                  log=lambda line: print(line, file=sys.stderr, flush=True)):
+            print(f"{stage}: wrote " + ", ".join(str(p) for p in paths), flush=True)
+            timings.append(timing)
+    if args.lane_timings:  # one lane of a parallel run: the parent prints the table and keeps the times
+        reproduce.write_timings(args.lane_timings, timings)
+        return 0
+    print(reproduce.table(timings, time.perf_counter() - started, len(groups)))
     if not args.quick:  # a smoke run's times would make poor ETAs
         print(f"wrote {reproduce.write_timings(timings_file, timings)}")
     return 0
+
+
+def lane_command(args, lane: tuple[str, ...], timings_path: Path) -> list[str]:
+    """The command line that runs ``lane``'s stages of ``args``'s reproduce in a process of its own."""
+    argv = [sys.executable, "-m", "vbi_app"] + (["--float32"] if args.float32 else []) + ["reproduce"]
+    for flag, value in (("--out", args.out), ("--tuning-out", args.tuning_out), ("--rough-out", args.rough_out),
+                        ("--control-out", args.control_out), ("--train-out", args.train_out),
+                        ("--hslm-out", args.hslm_out)):
+        argv += [flag, str(value)]
+    return argv + ["--only", ",".join(lane), "--jobs", "1", "--lane-timings", str(timings_path)] + \
+        (["--quick"] if args.quick else [])
 
 
 def hslm_check(args) -> int:

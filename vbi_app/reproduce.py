@@ -1,18 +1,27 @@
-"""``vbi-jax reproduce``: every study into ``results/``, one stage after another.
+"""``vbi-jax reproduce``: every study into ``results/``.
 
 Stages are selectable (:func:`select`); while one runs a heartbeat line reports every
 :data:`HEARTBEAT_S` seconds how long it has run, how much of that was spent compiling, and an ETA
 from the stage's time in the last run (``timings.json`` in the results folder, which a run writes
 at its end, with the closing table :func:`table` prints).
+
+The stages are independent (the later ones use the paper's constants, not its outputs), so on a
+machine with several cores they run in parallel *lanes* (:func:`lanes`): each lane a process of its
+own running its stages one after another (:func:`run_lanes`).  A stage's process runs one time loop
+at a time, compiles one program at a time and on this project's 2-core machine keeps about 1.3 cores
+busy, so two lanes use the second core for the other lane's compilation and time loops.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Callable, Iterator, NamedTuple
+from typing import Callable, Iterator, NamedTuple, Sequence
 
 import jax
 
@@ -22,6 +31,9 @@ from .studies import control, hslm, paper, rough_track, train, tuning_cases
 
 STAGES = ("paper", "tuning", "rough_track", "control", "train", "hslm")
 """The stages in the order they run (the later ones use the paper's constants, not its outputs)."""
+TYPICAL_S = {"paper": 80.0, "tuning": 210.0, "rough_track": 180.0, "control": 750.0, "train": 650.0, "hslm": 5.0}
+"""Each stage's wall time run alone on the project's 2-core machine [s]: the weights :func:`lanes` balances
+when no earlier run's ``timings.json`` gives them."""
 HEARTBEAT_S = 10.0
 """The longest silence while a stage runs [s]."""
 COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration", "/jax/core/compile/jaxpr_to_mlir_module_duration",
@@ -100,8 +112,12 @@ class _Clock:
     def _beat(self) -> None:
         while not self.done.wait(HEARTBEAT_S):
             elapsed = time.perf_counter() - self.started
-            eta = (f"eta {max(self.expected - elapsed, 0.0):.0f} s (last run: {self.expected:.0f} s)"
-                   if self.expected else "eta unknown (no earlier run)")
+            if not self.expected:
+                eta = "eta unknown (no earlier run)"
+            elif elapsed <= self.expected:
+                eta = f"eta {self.expected - elapsed:.0f} s (last run: {self.expected:.0f} s)"
+            else:
+                eta = f"eta unknown: {elapsed - self.expected:.0f} s past the last run's {self.expected:.0f} s"
             self.log(f"{self.label}: {elapsed:.0f} s, {self.compile:.0f} s of it compiling; {eta}")
 
     def __enter__(self):
@@ -134,12 +150,81 @@ def run(stages, outs: dict, quick: bool = False, expected: dict | None = None,
         yield stage, paths, timing
 
 
-def table(timings: list[Timing]) -> str:
-    """The closing table: each stage's wall time and compile time [s], and the total (markdown)."""
+def table(timings: list[Timing], elapsed: float | None = None, n_lanes: int = 1) -> str:
+    """The closing table: each stage's wall time and compile time [s], their sum, and with ``n_lanes`` > 1
+    the run's ``elapsed`` wall time [s] (markdown)."""
     rows = ["| stage | wall time [s] | of which compiling [s] |", "|---|---|---|"]
     rows += [f"| {t.stage} | {t.wall:.0f} | {t.compile:.0f} |" for t in timings]
-    rows.append(f"| total | {sum(t.wall for t in timings):.0f} | {sum(t.compile for t in timings):.0f} |")
+    rows.append(f"| total{' of the stages' if n_lanes > 1 else ''} | {sum(t.wall for t in timings):.0f} | "
+                f"{sum(t.compile for t in timings):.0f} |")
+    if n_lanes > 1 and elapsed is not None:
+        rows.append(f"| elapsed ({n_lanes} lanes in parallel) | {elapsed:.0f} | |")
     return "\n".join(rows)
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its affinity where the system reports it)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def lanes(stages: Sequence[str], jobs: int, expected: dict | None = None) -> list[tuple[str, ...]]:
+    """``stages`` split into at most ``jobs`` lanes of about equal expected time: the longest stage first
+    onto the least loaded lane, by ``expected`` wall times [s] (an earlier run's; :data:`TYPICAL_S` for a
+    stage it lacks).  Each lane keeps :data:`STAGES` order; no lane is empty."""
+    expected = expected or {}
+    weight = {s: float(expected.get(s, TYPICAL_S[s])) for s in stages}
+    n = max(1, min(int(jobs), len(stages)))
+    loads, members = [0.0] * n, [set() for _ in range(n)]
+    for stage in sorted(stages, key=lambda s: (-weight[s], STAGES.index(s))):
+        i = min(range(n), key=lambda k: (loads[k], k))
+        loads[i] += weight[stage]
+        members[i].add(stage)
+    return [tuple(s for s in STAGES if s in m) for m in members if m]
+
+
+def _relay(process: subprocess.Popen, log: Callable[[str], None]) -> None:
+    for line in process.stdout:
+        log(line.rstrip("\n"))
+
+
+def run_lanes(groups: Sequence[tuple[str, ...]], command: Callable[[tuple[str, ...], Path], list[str]],
+              log: Callable[[str], None] = print) -> tuple[list[Timing], list[str]]:
+    """Run each lane of ``groups`` as a process of its own, ``command(lane, timings_path)`` (an argv that
+    runs the lane's stages one after another and writes their :class:`Timing` rows to ``timings_path``),
+    relaying every line they print to ``log`` as it comes.  Returns the stages' timings in
+    :data:`STAGES` order and one line per lane that failed (its stages and exit status).  An interrupt
+    (or any exception here) interrupts the lanes still running and waits for them, so that each
+    stage's own staging leaves no half-written folder."""
+    with tempfile.TemporaryDirectory(prefix="vbi-jax-lanes-") as tmp:
+        paths = [Path(tmp) / f"lane{i}.json" for i in range(len(groups))]
+        processes = []
+        try:
+            for lane, path in zip(groups, paths):
+                log(f"reproduce: lane {len(processes) + 1}/{len(groups)}: {', '.join(lane)}")
+                processes.append(subprocess.Popen(command(lane, path), stdout=subprocess.PIPE,
+                                                  stderr=subprocess.STDOUT, text=True, bufsize=1,
+                                                  env={**os.environ, "PYTHONUNBUFFERED": "1"}))
+            relays = [threading.Thread(target=_relay, args=(p, log), daemon=True) for p in processes]
+            for t in relays:
+                t.start()
+            codes = [p.wait() for p in processes]
+            for t in relays:
+                t.join()
+        finally:
+            for p in processes:
+                if p.poll() is None:
+                    p.send_signal(2)  # SIGINT: the lane stops as after Ctrl-C
+                    try:
+                        p.wait(timeout=60)
+                    except subprocess.TimeoutExpired:
+                        p.kill()
+        failed = [f"lane {', '.join(lane)} exited with status {code}" for lane, code in zip(groups, codes) if code]
+        rows = {s: row for path in paths for s, row in _timed_rows(path).items()}
+    timings = [Timing(s, float(rows[s]["wall_s"]), float(rows[s]["compile_s"])) for s in STAGES if s in rows]
+    return timings, failed
 
 
 def write_timings(path: str | Path, timings: list[Timing]) -> Path:

@@ -35,8 +35,9 @@ class Ensemble(NamedTuple):
 
     ``samples``: ``{metric: (n_samples,)}``; ``stats``: ``{metric: {"mean", "std", "sem", "min",
     "max", "p<q>" for each percentile q}}``; ``seeds`` (n_samples,); ``sweep``: the underlying
-    :class:`~vbi_jax.SweepResult`; ``settings``: the spectrum, band, components, speed, approach,
-    window and dt as run.
+    :class:`~vbi_jax.SweepResult` (with ``smooth``, its last entry is the smooth crossing); ``settings``:
+    the spectrum, band, components, speed, approach, window and dt as run; ``smooth``: ``{metric:
+    float}`` of the same crossing on smooth track, or None if it was not asked for.
     """
 
     samples: dict
@@ -44,6 +45,7 @@ class Ensemble(NamedTuple):
     seeds: np.ndarray
     sweep: SweepResult
     settings: dict
+    smooth: dict | None = None
 
     def describe(self, metric: str) -> str:
         """``"mean ± std (p5–p95) unit"`` of one metric."""
@@ -92,7 +94,7 @@ def profiles(spectrum: str = "german", n_samples: int = 16, seed: int = 0, **kwa
 
 def rough_track(vehicle, bridge, controller=None, speed=None, *, spectrum: str = "german", n_samples: int = 16,
                 seed: int = 0, run: Run = Run(approach=200.0, window="crossing"), percentiles=(5, 50, 95),
-                progress: bool | None = None, **spectrum_kwargs) -> Ensemble:
+                progress: bool | None = None, smooth: bool = False, **spectrum_kwargs) -> Ensemble:
     """Run ``n_samples`` crossings at ``speed`` [m/s] on seeded samples of ``spectrum`` and summarise them.
 
     Args:
@@ -104,6 +106,8 @@ def rough_track(vehicle, bridge, controller=None, speed=None, *, spectrum: str =
       run: a :class:`~vbi_jax.Run` (default a 200 m approach, over which the profile fades in, and the
         crossing window).
       percentiles: of every metric, in [0, 100].
+      smooth: also run the same crossing on smooth track, as one more entry of the same sweep (a
+        profile of zero amplitudes: one compilation for both; :attr:`Ensemble.smooth`).
 
     Returns:
       An :class:`Ensemble`.
@@ -117,11 +121,16 @@ def rough_track(vehicle, bridge, controller=None, speed=None, *, spectrum: str =
         raise ValueError(f"percentiles must lie in [0, 100], got {list(qs)}")
     if not isinstance(run, Run):
         raise ValueError(f"run must be a vbi_jax.Run, got {type(run).__name__}")
+    if not isinstance(smooth, bool):
+        raise ValueError(f"smooth must be True or False, got {smooth!r}")
     check_spectrum_options(spectrum, spectrum_kwargs)
     tracks = profiles(spectrum, n_samples, seed, **spectrum_kwargs)
-    result = sweep(vehicle, bridge, controller, np.full(len(tracks), float(speed)), run=run, track=batch(tracks),
-                   progress=progress)
+    flat = [ir.Profile(np.zeros_like(tracks[0].amplitude), tracks[0].wavenumber, tracks[0].phase)] if smooth else []
+    result = sweep(vehicle, bridge, controller, np.full(len(tracks) + len(flat), float(speed)), run=run,
+                   track=batch(tracks + flat), progress=progress)
     samples = samples_of(result)
+    on_smooth = {name: float(v[-1]) for name, v in samples.items()} if smooth else None
+    samples = {name: v[:len(tracks)] for name, v in samples.items()}
     stats = {name: statistics(v, qs) for name, v in samples.items()}
     window = run.window
     settings = {"spectrum": spectrum, **{k: (list(v) if isinstance(v, tuple) else v) for k, v in spectrum_kwargs.items()},
@@ -129,7 +138,7 @@ def rough_track(vehicle, bridge, controller=None, speed=None, *, spectrum: str =
                 "speed_m_s": float(speed), "speed_kmh": float(speed) * 3.6, "approach_m": run.approach,
                 "window": window if isinstance(window, str) else list(window), "dt_s": run.dt,
                 "n_modes": run.n_modes}
-    return Ensemble(samples, stats, np.arange(seed, seed + len(tracks)), result, settings)
+    return Ensemble(samples, stats, np.arange(seed, seed + len(tracks)), result, settings, on_smooth)
 
 
 def comfort_labels(stats: dict) -> dict:

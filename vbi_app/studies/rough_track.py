@@ -64,12 +64,6 @@ def _controllers(veh, br, dt: float, max_steps: int, n_train: int) -> tuple[dict
     return ctrl, info
 
 
-def _smooth_metrics(veh, br, controller, dt: float) -> dict:
-    res = vj.sweep(veh, br, controller, SPEED, run=rough_run(dt), progress=False)
-    out = mc.samples_of(res)
-    return {k: float(v[0]) for k, v in out.items()}
-
-
 def _figure(rows: dict):
     names = list(rows)
     with plots.style():
@@ -130,10 +124,10 @@ def write(out: str | Path = "results/rough_track", quick: bool = False) -> list[
     ctrl, tuned = _controllers(veh, br, dt, 2 if quick else 50, 1 if quick else TRAIN_SAMPLES)
     rows = {}
     for name, c in ctrl.items():
+        # the smooth crossing as one more entry of the same sweep: one compilation per controller
         ens = mc.rough_track(veh, br, c, SPEED, n_samples=n_eval, seed=0, run=rough_run(dt), progress=False,
-                             **SPECTRUM)
-        rows[name] = {"rough": ens.stats, "smooth": _smooth_metrics(veh, br, c, dt),
-                      "labels": mc.comfort_labels(ens.stats)}
+                             smooth=True, **SPECTRUM)
+        rows[name] = {"rough": ens.stats, "smooth": ens.smooth, "labels": mc.comfort_labels(ens.stats)}
         settings = ens.settings
     files.figure(_figure(rows), "comfort.png")
     files.figure(_profile_figure(ir.sample(seed=0, **SPECTRUM)), "profile.png")
