@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import tempfile
 import threading
@@ -216,7 +217,7 @@ def run_lanes(groups: Sequence[tuple[str, ...]], command: Callable[[tuple[str, .
         finally:
             for p in processes:
                 if p.poll() is None:
-                    p.send_signal(2)  # SIGINT: the lane stops as after Ctrl-C
+                    p.send_signal(signal.SIGINT)  # the lane stops as after Ctrl-C
                     try:
                         p.wait(timeout=60)
                     except subprocess.TimeoutExpired:
