@@ -330,8 +330,7 @@ def bench(args) -> int:
 
 def reproduce_all(args) -> int:
     """``vbi-jax reproduce``: the paper's figures and the studies into results/."""
-    outs = {"paper": args.out, "tuning": args.tuning_out, "rough_track": args.rough_out, "control": args.control_out,
-            "train": args.train_out, "hslm": args.hslm_out}
+    outs = {stage: getattr(args, dest) for stage, dest in OUT_OPTIONS.items()}
     stages = reproduce.select(args.only, args.skip)
     jobs = reproduce.available_cores() if args.jobs is None else check_int("--jobs", args.jobs, lower=1, upper=64)
     timings_file = Path(args.out).parent / "timings.json"  # results/timings.json by default
@@ -359,13 +358,16 @@ def reproduce_all(args) -> int:
     return 0
 
 
+OUT_OPTIONS = {"paper": "out", "tuning": "tuning_out", "rough_track": "rough_out", "control": "control_out",
+               "train": "train_out", "hslm": "hslm_out"}
+"""Each reproduce stage's output folder option (its ``args`` attribute; the flag is ``--`` + it with dashes)."""
+
+
 def lane_command(args, lane: tuple[str, ...], timings_path: Path) -> list[str]:
     """The command line that runs ``lane``'s stages of ``args``'s reproduce in a process of its own."""
     argv = [sys.executable, "-m", "vbi_app"] + (["--float32"] if args.float32 else []) + ["reproduce"]
-    for flag, value in (("--out", args.out), ("--tuning-out", args.tuning_out), ("--rough-out", args.rough_out),
-                        ("--control-out", args.control_out), ("--train-out", args.train_out),
-                        ("--hslm-out", args.hslm_out)):
-        argv += [flag, str(value)]
+    for dest in OUT_OPTIONS.values():
+        argv += ["--" + dest.replace("_", "-"), str(getattr(args, dest))]
     return argv + ["--only", ",".join(lane), "--jobs", "1", "--lane-timings", str(timings_path)] + \
         (["--quick"] if args.quick else [])
 
