@@ -136,6 +136,30 @@ def test_step_compiles_once_across_iterations_and_force_limits():
     assert optimize.compiled_step._cache_size() == before
 
 
+def test_the_lbfgs_step_calls_the_cost_back_instead_of_holding_the_rollout():
+    # The zoom line search evaluates its value function in both branches of a cond: traced into the
+    # step, the rollout was compiled twice.  The step's program now holds the line search alone and
+    # calls back the evaluation, compiled once by itself; its value and gradient are the cost's (its
+    # reverse-mode gradient traced inline; forward and reverse agree to rounding), one by one and vmapped.
+    prep = prepare(BOGIE, BRIDGE, limited(vj.paper_pid(), 1000.0), speeds=SPEED, run=vj.Run(duration=0.2))
+    theta = jnp.asarray(prep.space.coordinates(prep.template))
+    state = optimize.init_state(prep.method, theta)
+    text = optimize.compiled_step.lower(state, prep.data, jnp.asarray(True), structure=prep.structure,
+                                        method=prep.method).as_text()
+    assert "callback" in text and "@rollout" not in text
+    f = optimize.evaluated_cost(prep.structure, "forward")
+    value, grad = jax.jit(jax.value_and_grad(f))(theta, prep.data)
+    direct, direct_grad = jax.jit(jax.value_and_grad(lambda th: problem.cost(th, prep.data, prep.structure)))(theta)
+    np.testing.assert_allclose(value, direct, rtol=1e-12)
+    np.testing.assert_allclose(grad, direct_grad, rtol=1e-9)
+    thetas = jnp.stack([theta, theta + 0.1])
+    data = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), prep.data)
+    values, grads = jax.jit(jax.vmap(jax.value_and_grad(f)))(thetas, data)
+    second, second_grad = jax.jit(jax.value_and_grad(f))(theta + 0.1, prep.data)
+    np.testing.assert_allclose(values, [value, second], rtol=1e-12)
+    np.testing.assert_allclose(grads, np.stack([grad, second_grad]), rtol=1e-12)
+
+
 def test_robust_tuning_lowers_the_mean_cost_over_the_speed_set():
     speeds = np.array([150.0, 250.0, 350.0]) / 3.6
     run = vj.Run(window="crossing")

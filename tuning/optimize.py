@@ -10,7 +10,8 @@ and stops:
   per entry, carrying one tangent per coordinate in forward mode: ``Method.gradient``)
   until the strong Wolfe conditions hold, treating a non-finite value as outside the
   domain and shrinking the step.  For the few-parameter deterministic problems here it
-  converges in a few tens of evaluations.
+  converges in a few tens of evaluations.  The step calls each evaluation back
+  (:func:`evaluated_cost`), so the rollout is compiled once, apart from the step.
 * ``adam``: ``clip_by_global_norm → scale_by_adam → cosine-decayed learning rate``, one
   evaluation per step; for noisy or many-entry problems.
 
@@ -29,6 +30,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from vbi_jax.derivatives import forward_mode
@@ -135,6 +137,57 @@ def init_state(method: Method, theta) -> LoopState:
                      evaluations=jnp.asarray(0, jnp.int32), accepted=jnp.asarray(False))
 
 
+def value_and_grad(theta, data: problem.Data, *, structure: problem.Structure, gradient: str):
+    """The log-cost :func:`tuning.problem.cost` at ``theta`` (n,) and its gradient (n,), by forward
+    (``gradient="forward"``) or reverse mode."""
+    def cost(th, d):
+        return problem.cost(th, d, structure)
+
+    return jax.value_and_grad(forward_mode(cost) if gradient == "forward" else cost)(theta, data)
+
+
+compiled_value_and_grad = jax.jit(value_and_grad, static_argnames=("structure", "gradient"))
+
+
+def batched_value_and_grad(theta, data: problem.Data, *, structure: problem.Structure, gradient: str):
+    """:func:`value_and_grad` vmapped over a leading batch axis of ``theta`` and ``data``."""
+    return jax.vmap(partial(value_and_grad, structure=structure, gradient=gradient))(theta, data)
+
+
+compiled_batched_value_and_grad = jax.jit(batched_value_and_grad, static_argnames=("structure", "gradient"))
+
+
+def evaluated_cost(structure: problem.Structure, gradient: str):
+    """The log-cost as a differentiable function ``f(theta, data)`` whose value and gradient come from
+    :data:`compiled_value_and_grad`, called back from the compiled step (``jax.pure_callback``).
+
+    The zoom line search evaluates its value function in both branches of a ``cond``, and XLA inlines
+    both: with the cost traced into the step, the step's program held two copies of the rollout (its
+    compilation is measured in ``results/bench.md``).  Called back, the rollout is compiled once, by itself (and
+    stored in the persistent cache, which a program with a callback is not: the step, now only the
+    line search's arithmetic on the gains, is compiled again in each process).  Under ``vmap`` (a batch
+    of problems) the callback receives the batch and evaluates it as one vmapped rollout."""
+    def host(theta, data):
+        fn = compiled_batched_value_and_grad if np.ndim(theta) == 2 else compiled_value_and_grad
+        value, grad = fn(theta, data, structure=structure, gradient=gradient)
+        return np.asarray(value), np.asarray(grad)
+
+    def both(theta, data):
+        shapes = (jax.ShapeDtypeStruct(theta.shape[:-1], theta.dtype), jax.ShapeDtypeStruct(theta.shape, theta.dtype))
+        return jax.pure_callback(host, shapes, theta, data, vmap_method="broadcast_all")
+
+    @jax.custom_jvp
+    def f(theta, data):
+        return both(theta, data)[0]
+
+    @f.defjvp
+    def f_jvp(primals, tangents):
+        value, grad = both(*primals)
+        return value, jnp.sum(grad * tangents[0], axis=-1)
+
+    return f
+
+
 def _finite(value, grad):
     return jnp.isfinite(value) & jnp.all(jnp.isfinite(grad))
 
@@ -144,16 +197,11 @@ def step(state: LoopState, data: problem.Data, active, *, structure: problem.Str
     if method.gradient not in GRADIENTS:
         raise ValueError(f"Method.gradient must be one of {', '.join(GRADIENTS)}, got {method.gradient!r}")
     opt = transformation(method)
-    # The zoom line search calls the cost in two branches of a cond; a jitted cost is lowered once
-    # and called from both (the rollout would otherwise be traced, lowered and compiled twice).
-    def cost(theta, data):
-        return problem.cost(theta, data, structure)
-
-    fn = jax.jit(forward_mode(cost) if method.gradient == "forward" else cost)
 
     if method.name == "lbfgs":
         updates, opt_state = opt.update(state.grad, state.opt_state, state.theta, value=state.value,
-                                        grad=state.grad, value_fn=fn, data=data)
+                                        grad=state.grad, value_fn=evaluated_cost(structure, method.gradient),
+                                        data=data)
         theta = state.theta + updates
         value = optax.tree.get(opt_state, "value")
         grad = optax.tree.get(opt_state, "grad")
@@ -165,7 +213,7 @@ def step(state: LoopState, data: problem.Data, active, *, structure: problem.Str
     else:
         updates, opt_state = opt.update(state.grad, state.opt_state, state.theta)
         theta = state.theta + state.step_scale * updates
-        value, grad = jax.value_and_grad(fn)(theta, data)
+        value, grad = value_and_grad(theta, data, structure=structure, gradient=method.gradient)
         n_evals = 1
         ok = _finite(value, grad)
         opt_state = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), opt_state, state.opt_state)
