@@ -277,6 +277,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         # (a cold `vbi-jax tune` at 300 km/h: 13 s, then 6 s here).
         jax.config.update("jax_compilation_cache_dir", cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    if args.command == "bench":  # nor from a cache the environment names (JAX_COMPILATION_CACHE_DIR)
+        jax.config.update("jax_enable_compilation_cache", False)
     with _interrupts() as interrupted:
         try:
             if args.command == "simulate" and args.config:

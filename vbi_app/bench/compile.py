@@ -56,9 +56,17 @@ GOALS = {"simulate, paper bogie": 2.0, "sweep, 8-car train, 8 speeds": 10.0}
 """Issue 20's compile-time goals [s]."""
 
 
+def uncached_env() -> dict:
+    """This process's environment with jax's persistent compilation cache turned off (a cache named by
+    ``JAX_COMPILATION_CACHE_DIR``, as the test suite sets, would turn a cold compilation into a load)."""
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
+    return env
+
+
 def measure(case: str, timeout: float = 900.0) -> dict:
     """One case in a fresh process: ``{"first_s", "warm_s", "compile_s", "events_s"}`` or ``{"error": ...}``."""
-    env = {k: v for k, v in os.environ.items() if k not in ("JAX_COMPILATION_CACHE_DIR",)}
+    env = uncached_env()
     script = textwrap.dedent(PRELUDE) + CASES[case] + "\n"
     try:
         out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=timeout, env=env)

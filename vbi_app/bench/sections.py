@@ -23,6 +23,7 @@ from vbi_jax.sweep import equal_groups
 
 from .baselines import numba_kernel, numpy_rk4, scipy_matched
 from .case import DT, N_MODES, SPEED, STEPS
+from .compile import uncached_env
 from .hlo import kernels_per_step, loop_kernels
 from .timing import interleaved, per_step, stats
 
@@ -247,7 +248,8 @@ TUNING_CHECK = ("import time; t = time.perf_counter()\nimport jax; jax.config.up
 
 
 def tuning_section(full: bool) -> dict:
-    done = subprocess.run([sys.executable, "-c", TUNING_CHECK], capture_output=True, text=True, timeout=1200)
+    done = subprocess.run([sys.executable, "-c", TUNING_CHECK], capture_output=True, text=True, timeout=1200,
+                          env=uncached_env())
     if done.returncode != 0:
         return {"error": done.stderr.strip().splitlines()[-1:]}
     cold, warm, evals, before, after = (float(x) for x in done.stdout.split()[-5:])
