@@ -118,7 +118,8 @@ def test_auto_gradient_chooses_by_the_number_of_coordinates():
 
 
 def test_the_tuner_step_differentiates_by_the_chosen_mode(monkeypatch):
-    # The step wraps its cost in forward_mode exactly when asked to (traced, not run).
+    # The step's evaluation (called back from the L-BFGS step, inline in Adam's) wraps its cost in
+    # forward_mode exactly when asked to (traced, not run).
     from functools import partial
 
     from tuning import optimize
@@ -132,11 +133,16 @@ def test_the_tuner_step_differentiates_by_the_chosen_mode(monkeypatch):
     monkeypatch.setattr(optimize, "forward_mode", counting)
     prep = prepare(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(vj.Actuator(force_limit=1e3)), speeds=SPEED,
                    run=vj.Run(duration=0.05))
-    state = optimize.init_state(prep.method, prep.space.coordinates(prep.template))
+    theta = prep.space.coordinates(prep.template)
+    state = optimize.init_state(prep.method, theta)
     for mode, wrapped in (("forward", 1), ("reverse", 0)):
         calls.clear()
-        method = prep.method._replace(gradient=mode)
-        jax.make_jaxpr(partial(optimize.step, structure=prep.structure, method=method))(state, prep.data, True)
+        jax.make_jaxpr(partial(optimize.value_and_grad, structure=prep.structure, gradient=mode))(theta, prep.data)
+        assert len(calls) == wrapped, mode
+        calls.clear()
+        method = prep.method._replace(name="adam", gradient=mode)
+        jax.make_jaxpr(partial(optimize.step, structure=prep.structure, method=method))(
+            optimize.init_state(method, theta), prep.data, True)
         assert len(calls) == wrapped, mode
     with pytest.raises(ValueError, match="Method.gradient must be one of forward, reverse"):
         optimize.step(state, prep.data, True, structure=prep.structure, method=prep.method._replace(gradient="auto"))
