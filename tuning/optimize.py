@@ -162,11 +162,12 @@ def evaluated_cost(structure: problem.Structure, gradient: str):
     :data:`compiled_value_and_grad`, called back from the compiled step (``jax.pure_callback``).
 
     The zoom line search evaluates its value function in both branches of a ``cond``, and XLA inlines
-    both: with the cost traced into the step, the step's program held two copies of the rollout (its
-    compilation is measured in ``results/bench.md``).  Called back, the rollout is compiled once, by itself (and
-    stored in the persistent cache, which a program with a callback is not: the step, now only the
+    both: with the cost traced into the step, the step's program held two copies of the rollout
+    (``docs/performance.md`` has what that cost).  Called back, the rollout is compiled once, by itself
+    (and stored in the persistent cache, which a program with a callback is not: the step, now only the
     line search's arithmetic on the gains, is compiled again in each process).  Under ``vmap`` (a batch
-    of problems) the callback receives the batch and evaluates it as one vmapped rollout."""
+    of problems: ``theta`` (B, n)) the callback receives the batch and evaluates it as one vmapped
+    rollout.  Only the derivative w.r.t. ``theta`` is defined (the step differentiates nothing else)."""
     def host(theta, data):
         fn = compiled_batched_value_and_grad if np.ndim(theta) == 2 else compiled_value_and_grad
         value, grad = fn(theta, data, structure=structure, gradient=gradient)
