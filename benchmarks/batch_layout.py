@@ -21,7 +21,6 @@ Prints each variant's time per speed-step against numba's scalar RK4 of the same
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 
@@ -29,18 +28,17 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-import vbi_jax as vj  # noqa: E402
-from vbi_app.bench.baselines import numba_kernel  # noqa: E402
+from vbi_app.bench.baselines import model, numba_kernel  # noqa: E402
+from vbi_app.bench.timing import stats  # noqa: E402
+from vbi_jax.controllers import PAPER_PID_GAINS as GAINS  # noqa: E402
 
 DT = 1e-4
 N_MODES = 4
-GAINS = (11989.0, 42264.0, 20765.0)  # the paper's PID: kp [N/m], ki [N/(m·s)], kd [N·s/m]
 
 
 def constants():
     """The paper case's numbers (SI), as ``numpy_rhs`` reads them."""
-    veh, br = vj.paper_bogie(), vj.paper_bridge()
-    a, L = np.asarray(veh.axle_offsets), float(br.L)
+    veh, br, a, L = model()
     kap = np.arange(1, N_MODES + 1) * np.pi / L
     return dict(a=a[:, None], lead=(a - a[0])[:, None], L=L, Mc=float(veh.body_mass), Ic=float(veh.body_inertia),
                 k=np.asarray(veh.k)[:, None], c=np.asarray(veh.c)[:, None], Mw=np.asarray(veh.wheel_mass)[:, None],
@@ -131,15 +129,15 @@ def main(argv=None) -> None:
     if floor_run is None:
         raise SystemExit("numba is not installed (pip install -e '.[bench]')")
     floor_run(100)
-    floor = min(_timed(lambda: floor_run(args.steps)) for _ in range(args.repeats)) / args.steps
+    floor = stats(lambda: floor_run(args.steps), args.repeats)["min"] / args.steps
     print(f"numba scalar floor: {floor * 1e6:.2f} µs/step")
     v = jnp.linspace(60.0, 100.0, args.batch)
     finals = {}
     for name, layout in (("minor", minor), ("major", major)):
         for tabulated in (False, True):
             f = jax.jit(lambda v, layout=layout, tabulated=tabulated: layout(v, args.steps, tabulated))
-            compile_s = _timed(lambda: jax.block_until_ready(f(v)))
-            best = min(_timed(lambda: jax.block_until_ready(f(v))) for _ in range(args.repeats))
+            compile_s = stats(lambda: f(v), 1)["min"]
+            best = stats(lambda: f(v), args.repeats)["min"]
             per = best / (args.steps * args.batch)
             x = f(v)[0]
             finals[(name, tabulated)] = np.asarray(x.T if name == "minor" else x)
@@ -149,12 +147,6 @@ def main(argv=None) -> None:
     ref = finals[("major", False)]
     apart = max(float(np.max(np.abs(x - ref)) / np.max(np.abs(ref))) for x in finals.values())
     print(f"final states of the four variants apart by at most {apart:.1e} (relative to the largest)")
-
-
-def _timed(fn) -> float:
-    t = time.perf_counter()
-    fn()
-    return time.perf_counter() - t
 
 
 if __name__ == "__main__":

@@ -57,8 +57,8 @@ GOALS = {"simulate, paper bogie": 2.0, "sweep, 8-car train, 8 speeds": 10.0}
 
 
 def uncached_env() -> dict:
-    """This process's environment with jax's persistent compilation cache turned off (a cache named by
-    ``JAX_COMPILATION_CACHE_DIR``, as the test suite sets, would turn a cold compilation into a load)."""
+    """This process's environment with jax's persistent compilation cache turned off (a cache the caller's
+    environment names by ``JAX_COMPILATION_CACHE_DIR`` would turn a cold compilation into a load)."""
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
     return env
