@@ -10,6 +10,7 @@ import tuning
 import vbi_jax as vj
 from tuning.tuner import prepare
 from vbi_jax.derivatives import FORWARD_MAX_PARAMETERS, forward_mode, value_and_grad_forward
+from vbi_jax.rollout import tied
 
 SPEED = 300 / 3.6
 
@@ -151,3 +152,26 @@ def test_the_tuner_step_differentiates_by_the_chosen_mode(monkeypatch):
 def test_mixed_integer_and_float_parameters_are_refused():
     with pytest.raises(ValueError, match="floating leaves only"):
         value_and_grad_forward(lambda x: x["a"] * 2.0)({"a": jnp.ones(()), "n": jnp.arange(2)})
+
+
+def test_a_tied_state_keeps_its_values_and_gets_a_dense_zero_tangent_from_its_sources():
+    """``rollout.tied`` (the loop state declared to depend on the crossing's parameters, so that JAX traces
+    the scan body once): the same values, a dense tangent that the sources add nothing to, and reverse mode
+    through it unchanged."""
+    state = (jnp.arange(3.0), jnp.asarray(2, jnp.int32))
+
+    def f(a, s):
+        x, k = tied((state[0] * s, state[1]), {"a": a, "n": jnp.int32(4)})
+        return x, k
+
+    (x, k), (tx, tk) = jax.jvp(lambda a: f(a, 2.0), (1.5,), (1.0,))
+    np.testing.assert_array_equal(x, [0.0, 2.0, 4.0])
+    assert int(k) == 2 and tk.dtype == jax.dtypes.float0
+    np.testing.assert_array_equal(tx, 0.0)  # the sources' tangent adds nothing ...
+    # ... but the tangent is computed from it (a symbolic zero would not use the input tangent at all)
+    linear = jax.make_jaxpr(jax.linearize(lambda a: f(a, 2.0)[0], 1.5)[1])(1.0).jaxpr
+    assert any(linear.invars[0] in eqn.invars for eqn in linear.eqns)
+    _, ts = jax.jvp(lambda s: f(1.5, s)[0], (2.0,), (1.0,))
+    np.testing.assert_array_equal(ts, [0.0, 1.0, 2.0])  # the state's own tangent passes through
+    ga, gs = jax.grad(lambda a, s: jnp.sum(f(a, s)[0] ** 2), argnums=(0, 1))(1.5, 2.0)
+    assert float(ga) == 0.0 and float(gs) == float(2 * 2.0 * np.sum(np.arange(3.0) ** 2))

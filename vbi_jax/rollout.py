@@ -300,6 +300,53 @@ def time_loop(c: Crossing, system, executor: Executor) -> Loop:
     return Loop(carry0, run_chunk, chunk, -(-n_steps // chunk), record_size, layout)
 
 
+@jax.custom_jvp
+def tied(state, sources):
+    """``state``, whose tangent is declared to depend on ``sources``' (numerically it does not: a zero
+    where any source has a tangent).  JAX's rules for a scan find which carries have tangents (and, under
+    ``vmap``, which are batched) by tracing the body again until nothing changes; a loop state tied to the
+    parameters its steps will make it depend on has its tangent from the start, so the body is traced once."""
+    return state
+
+
+@tied.defjvp
+def _tied_jvp(primals, tangents):
+    state, sources = primals
+    t_state, t_sources = tangents
+    floats = [t for t in jax.tree_util.tree_leaves(t_sources) if jnp.issubdtype(jnp.result_type(t), jnp.inexact)]
+    link = sum(jnp.sum(t) for t in floats) if floats else jnp.zeros(())
+    return state, jax.tree_util.tree_map(
+        lambda t: t + jnp.where(False, link, 0.0).astype(t.dtype) if jnp.issubdtype(t.dtype, jnp.inexact) else t,
+        t_state)
+
+
+def initial_state(c: Crossing, carry0, reduced0, invalid):
+    """The chunks' first carry: the loop's ``carry0``, the reducer's state ``reduced0`` and the status.
+
+    A parameter out of range (``invalid`` > 0: traced, so unchecked before) makes the state start NaN, so
+    that the run's outputs and any gradient through them are NaN (a factor on the initial state, not on
+    the loop's inputs, which would cost every step).  The factor (and a zero on the integers) also goes on
+    the reducer's state and the status, which every chunk makes depend on the parameters: under ``vmap``
+    they are then batched from the start, and JAX batches the chunks' body once, not again when a carry
+    turns batched (the loop's step counter stays one scalar).  The state and the reducer's sums have
+    tangents from the start as well (:func:`tied`)."""
+    poison = jnp.where(invalid == 0, 1.0, jnp.nan).astype(jnp.result_type(c.dt))
+    zero = invalid * 0  # not zeros_like: a constant would not depend on the parameters
+
+    def depend(a, ints: bool = True):
+        a = jnp.asarray(a)
+        if jnp.issubdtype(a.dtype, jnp.inexact):
+            return a * poison.astype(a.dtype)
+        if not ints:
+            return a
+        return a | (zero != 0) if a.dtype == jnp.bool_ else a + zero.astype(a.dtype)
+
+    carry0 = jax.tree_util.tree_map(lambda a: depend(a, ints=False), carry0)
+    reduced0, status0 = jax.tree_util.tree_map(depend, (reduced0, Status.ok()))
+    dynamic, reduced0 = tied((carry0[:4], reduced0), (c.vehicle, c.bridge, c.controller, c.speed, c.track))
+    return (*dynamic, *carry0[4:]), reduced0, status0
+
+
 @partial(jax.jit, static_argnames=("executor",))
 def rollout(crossing: Crossing, reducer, executor: Executor = Executor()):
     """Run ``crossing``'s time loop and return ``reducer``'s result (see the module docstring).
@@ -340,21 +387,24 @@ def rollout(crossing: Crossing, reducer, executor: Executor = Executor()):
         state, out = reducer.update(state, samples, valid, ctx)
         return (carry, state, status.merge(first_failure(samples, ks, valid))), out
 
-    # A parameter out of range (traced, so unchecked before): the state starts NaN, so the run's outputs
-    # and any gradient through them are NaN (a factor on the initial state, not on the loop's inputs,
-    # which would cost every step).
-    poison = jnp.where(invalid == 0, 1.0, jnp.nan).astype(dtype)
-    carry0 = jax.tree_util.tree_map(lambda a: a * poison if jnp.issubdtype(a.dtype, jnp.floating) else a, loop.carry0)
-    start = (carry0, reducer.init(ctx), Status.ok())
+    start = initial_state(c, loop.carry0, reducer.init(ctx), invalid)
     if loop.n_chunks == 1:
         (_, state, status), out = chunk_step(start, 0)
         outs = jax.tree_util.tree_map(lambda a: a[None], out)
     elif c.n_run is not None:  # the chunks past n_run are skipped (a cond: differentiable both ways)
         n_run = jnp.asarray(c.n_run, jnp.int32)
 
+        # a chunk's outputs as the reducer gives them, from the samples' shapes (tracing the chunk again
+        # for them would trace its whole time loop once more)
+        chunk_samples = jax.eval_shape(to_samples, jax.ShapeDtypeStruct((loop.chunk, loop.record_size), dtype),
+                                       jax.ShapeDtypeStruct((loop.chunk,), jnp.int32),
+                                       jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct((loop.chunk,) + a.shape[1:],
+                                                                                             a.dtype), start_rows))
+        out_shapes = jax.eval_shape(lambda st, smp: reducer.update(st, smp, jnp.ones((loop.chunk,), bool), ctx)[1],
+                                    start[1], chunk_samples)
+
         def skip(acc, index):
-            _, out = jax.eval_shape(chunk_step, acc, index)
-            return acc, jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out)
+            return acc, jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out_shapes)
 
         (_, state, status), outs = jax.lax.scan(
             lambda acc, index: jax.lax.cond(index * loop.chunk < n_run, chunk_step, skip, acc, index), start,
