@@ -333,15 +333,17 @@ def initial_state(c: Crossing, carry0, reduced0, invalid):
     poison = jnp.where(invalid == 0, 1.0, jnp.nan).astype(jnp.result_type(c.dt))
     zero = invalid * 0  # not zeros_like: a constant would not depend on the parameters
 
-    def depend(a, ints: bool = True):
+    def poisoned(a):
         a = jnp.asarray(a)
+        return a * poison.astype(a.dtype) if jnp.issubdtype(a.dtype, jnp.inexact) else a
+
+    def depend(a):
+        a = poisoned(a)
         if jnp.issubdtype(a.dtype, jnp.inexact):
-            return a * poison.astype(a.dtype)
-        if not ints:
             return a
         return a | (zero != 0) if a.dtype == jnp.bool_ else a + zero.astype(a.dtype)
 
-    carry0 = jax.tree_util.tree_map(lambda a: depend(a, ints=False), carry0)
+    carry0 = jax.tree_util.tree_map(poisoned, carry0)
     reduced0, status0 = jax.tree_util.tree_map(depend, (reduced0, Status.ok()))
     dynamic, reduced0 = tied((carry0[:4], reduced0), (c.vehicle, c.bridge, c.controller, c.speed, c.track))
     return (*dynamic, *carry0[4:]), reduced0, status0
@@ -372,10 +374,14 @@ def rollout(crossing: Crossing, reducer, executor: Executor = Executor()):
     def to_samples(records, ks, starts):
         return from_records(system, records, ks, c.dt, actuator, starts, loop.layout)
 
-    # one sample's shapes (nothing traced into the program: the reducers only size their state by it)
-    start_rows = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct((1,) + a.shape, a.dtype), loop.carry0[4])
-    sample = jax.eval_shape(to_samples, jax.ShapeDtypeStruct((1, loop.record_size), dtype),
-                            jax.ShapeDtypeStruct((1,), jnp.int32), start_rows)
+    def sample_shapes(n: int):
+        """The shapes of ``n`` samples (nothing traced into the program)."""
+        return jax.eval_shape(to_samples, jax.ShapeDtypeStruct((n, loop.record_size), dtype),
+                              jax.ShapeDtypeStruct((n,), jnp.int32),
+                              jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct((n,) + a.shape, a.dtype),
+                                                     loop.carry0[4]))
+
+    sample = sample_shapes(1)  # the reducers only size their state by it
     ctx = Context(dt=c.dt, n_steps=c.n_steps, n_valid=c.n_valid, actuator=actuator, dtype=dtype, sample=sample)
 
     def chunk_step(acc, index):
@@ -396,12 +402,8 @@ def rollout(crossing: Crossing, reducer, executor: Executor = Executor()):
 
         # a chunk's outputs as the reducer gives them, from the samples' shapes (tracing the chunk again
         # for them would trace its whole time loop once more)
-        chunk_samples = jax.eval_shape(to_samples, jax.ShapeDtypeStruct((loop.chunk, loop.record_size), dtype),
-                                       jax.ShapeDtypeStruct((loop.chunk,), jnp.int32),
-                                       jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct((loop.chunk,) + a.shape[1:],
-                                                                                             a.dtype), start_rows))
         out_shapes = jax.eval_shape(lambda st, smp: reducer.update(st, smp, jnp.ones((loop.chunk,), bool), ctx)[1],
-                                    start[1], chunk_samples)
+                                    start[1], sample_shapes(loop.chunk))
 
         def skip(acc, index):
             return acc, jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out_shapes)
