@@ -45,7 +45,10 @@ from .trajectory import Status, first_failure, from_records
 from .validate import check_int
 
 CHUNK_ELEMENTS = 1 << 22
-"""Bound on the tabulated geometry held at once (elements; 32 MiB in float64)."""
+"""Bound on one chunk's working set (elements: 32 MiB in float64, about a CPU's last-level cache): the
+steps' geometry tabulated at once, and in a sweep (``vbi_jax.sweep``, which counts the whole batch) also
+their records and every metric's samples, read again by each of the chunk's fused loops; a chunk that
+outgrows the cache streams them from memory (``docs/performance.md``, "Sweeps")."""
 
 SEQUENTIAL_BUFFER_BYTES = 512
 """XLA's CPU runtime runs a loop body on its cheap sequential executor when every buffer its kernels

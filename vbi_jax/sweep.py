@@ -44,15 +44,9 @@ from .plan import (Run, check_model, check_span_steps, check_track_resolution, c
                    prepare_track, steps_for, travelled_range, window_interval)
 from .progress import Progress
 from .reduce import Both, History
-from .rollout import FLAT, Crossing, rollout, stage_size
+from .rollout import CHUNK_ELEMENTS, FLAT, Crossing, rollout, stage_size
 from .trajectory import Trajectory, describe_status
 from .validate import check_int, check_positive
-
-SWEEP_CHUNK_ELEMENTS = 1 << 22
-"""The working set of one chunk of a sweep's time loop (elements: 32 MiB in float64, about a CPU's
-last-level cache): the steps tabulated at once, their records and every metric's samples are read
-again by each of the chunk's fused loops, so a chunk that outgrows the cache streams them from memory
-(``docs/performance.md``, "Sweeps"; the tuner's batches are narrower and keep longer chunks)."""
 
 DEFAULT_BATCH_SIZE = 256
 
@@ -281,11 +275,12 @@ def _run_group(vehicle, bridge, controller, track, speed, control_every, n_valid
 
 def _chunk_steps(vehicle, n_modes: int, rail: bool, n_steps: int, b_size: int) -> int:
     """Steps tabulated at once so that one chunk of ``b_size`` entries stays within
-    :data:`SWEEP_CHUNK_ELEMENTS` (an estimate of the per-step working set), and at least 64 (each chunk
-    costs a fixed number of kernels)."""
+    :data:`vbi_jax.rollout.CHUNK_ELEMENTS` (an estimate of the per-step working set of the whole batch),
+    and at least 64 (each chunk costs a fixed number of kernels).  The tuner's batches are narrower and
+    keep longer chunks (``tuning.problem.CHUNK_STEPS``)."""
     m, n_dofs = vehicle.n_axles, vehicle.n_dofs
     per_step = 3 * stage_size(m, n_modes, rail) + 3 * (4 + 2 * n_dofs + 2 * n_modes + 4 * m) + 40
-    return max(64, min(n_steps, SWEEP_CHUNK_ELEMENTS // (b_size * per_step)))
+    return max(64, min(n_steps, CHUNK_ELEMENTS // (b_size * per_step)))
 
 
 def sweep(vehicle, bridge, controller=None, speeds=None, *, run: Run = Run(), track=None, histories: bool = False,
