@@ -299,6 +299,19 @@ def test_a_traced_parameter_out_of_range_is_an_invalid_parameter_status(label, k
     assert np.isnan(float(rms))  # the outputs are NaN, not a plausible number
 
 
+def test_traced_bounds_are_closed_or_open_as_declared_and_the_first_bad_parameter_is_named():
+    # PID.kp's range [0, inf) is closed at 0, the speed's (0, inf) open: one fused test, element by element
+    status, _, _ = traced_run({**NOMINAL, "kp": 0.0})
+    assert int(status) == 0
+    status, failed, _ = traced_run({**NOMINAL, "speed": 0.0})
+    assert "invalid parameter speed " in vj.trajectory.describe_status(status, failed, RUN.dt)
+    # two parameters out of range: the one listed first (the speed, before the controller's) is reported
+    status, failed, _ = traced_run({**NOMINAL, "kp": -1.0, "speed": -80.0})
+    assert "invalid parameter speed " in vj.trajectory.describe_status(status, failed, RUN.dt)
+    status, failed, _ = traced_run({**NOMINAL, "kp": -1.0, "tau": -1e-3})
+    assert "invalid parameter PID.kp " in vj.trajectory.describe_status(status, failed, RUN.dt)
+
+
 def test_a_gradient_at_an_invalid_traced_parameter_is_nan_and_check_raises():
     # jax.grad(lambda kp: rms(...))(-5000.) used to return -1.5e-8
     grad = jax.grad(lambda kp: traced_case({**NOMINAL, "kp": kp})[2])

@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 
 import jax.numpy as jnp
+import numpy as np
 
 from .actuator import Actuator, BumpStop
 from .bridge import fastest_modal_rate
@@ -28,7 +29,7 @@ from .integrate import RK4_STABILITY_LIMIT
 from .irregularity import TabulatedProfile
 from .params import Bridge, Vehicle
 from .sensors import Channel, Sensors
-from .validate import POSITIVE, REAL
+from .validate import POSITIVE, REAL, Range
 
 RANGED = (Bridge, Vehicle, Car, PID, Skyhook, SMC, Actuator, BumpStop, Sensors, Channel)
 """The classes whose ``RANGES`` are checked inside a run."""
@@ -39,6 +40,8 @@ PARAMETERS = (("speed", str(POSITIVE)), ("track", "finite numbers"),
 FIRST_CODE = 3
 """The status code of the first entry of :data:`PARAMETERS` (codes 0–2: ok, non-finite, out of bounds)."""
 INDEX = {name: i for i, (name, _) in enumerate(PARAMETERS)}
+STABLE = Range(upper=RK4_STABILITY_LIMIT)
+"""``dt · ω_max`` of the bridge's highest mode: at most the RK4 stability limit (a NaN counts as infinite)."""
 
 
 def status_name(code: int) -> str:
@@ -51,7 +54,7 @@ def status_name(code: int) -> str:
 
 
 def _ranged(obj):
-    """``(name, holds)`` for every ranged field of ``obj`` and of the parameter objects it holds."""
+    """``(name, value, Range)`` for every ranged field of ``obj`` and of the parameter objects it holds."""
     if isinstance(obj, (tuple, list)):
         for item in obj:
             yield from _ranged(item)
@@ -64,29 +67,46 @@ def _ranged(obj):
         if value is None or field.metadata.get("static"):
             continue
         if field.name in ranges:
-            yield f"{type(obj).__name__}.{field.name}", ranges[field.name].holds(value)
+            yield f"{type(obj).__name__}.{field.name}", value, ranges[field.name]
         else:
             yield from _ranged(value)
 
 
 def checks(crossing) -> list:
-    """``(code, holds)`` for every parameter of ``crossing`` (a :class:`~vbi_jax.rollout.Crossing`)
-    that :data:`PARAMETERS` lists; ``holds`` a traced bool scalar."""
-    found = [("speed", POSITIVE.holds(crossing.speed))]
+    """``(code, value, Range)`` for every parameter of ``crossing`` (a :class:`~vbi_jax.rollout.Crossing`)
+    that :data:`PARAMETERS` lists, in the order they are reported (the first one out of its range wins)."""
+    found = [("speed", crossing.speed, POSITIVE)]
     if crossing.track is not None:
         track = crossing.track
         numbers = (track.values,) if isinstance(track, TabulatedProfile) else (
             track.amplitude, track.wavenumber, track.phase)  # a Profile's start/stop may be ±inf: no bounds
-        found.append(("track", jnp.all(jnp.stack([REAL.holds(a) for a in numbers]))))
+        found += [("track", a, REAL) for a in numbers]
     found += _ranged((crossing.vehicle, crossing.bridge, crossing.controller))
     rate = fastest_modal_rate(crossing.bridge, crossing.n_modes)  # after the ranges: a NaN or negative μ is named
-    found.append(("dt", jnp.all(jnp.nan_to_num(rate * crossing.dt, nan=jnp.inf) <= RK4_STABILITY_LIMIT)))
-    return [(FIRST_CODE + INDEX[name], holds) for name, holds in found]
+    found.append(("dt", jnp.nan_to_num(rate * crossing.dt, nan=jnp.inf), STABLE))
+    return [(FIRST_CODE + INDEX[name], value, accepted) for name, value, accepted in found]
 
 
 def first_invalid(crossing):
-    """The status code of the first parameter of ``crossing`` out of its range, 0 if none (int32)."""
+    """The status code of the first parameter of ``crossing`` out of its range, 0 if none (int32).
+
+    Every element of every checked value is tested at once, against its own bounds: one fused test
+    instead of one per parameter (each a kernel of its own in the compiled program)."""
     found = checks(crossing)
-    codes = jnp.asarray([code for code, _ in found], jnp.int32)
-    bad = ~jnp.stack([holds for _, holds in found])
-    return jnp.where(jnp.any(bad), codes[jnp.argmax(bad)], 0).astype(jnp.int32)
+    values = [jnp.ravel(jnp.asarray(value)) for _, value, _ in found]
+    x = jnp.concatenate([v.astype(jnp.result_type(*values, float)) for v in values])
+
+    def per_element(attribute):
+        return np.concatenate([np.full(v.shape, attribute(accepted, i)) for i, (v, (_, _, accepted))
+                               in enumerate(zip(values, found))])
+
+    # the bounds in the values' dtype, as a Python float bound would be compared
+    lower = jnp.asarray(per_element(lambda r, _: -np.inf if r.lower is None else r.lower), x.dtype)
+    upper = jnp.asarray(per_element(lambda r, _: np.inf if r.upper is None else r.upper), x.dtype)
+    lower_open, upper_open = per_element(lambda r, _: r.lower_open), per_element(lambda r, _: r.upper_open)
+    allow_inf, position = per_element(lambda r, _: r.allow_inf), per_element(lambda _, i: i)
+    ok = jnp.isfinite(x) | (allow_inf & (x == jnp.inf))
+    ok &= jnp.where(lower_open, x > lower, x >= lower) & jnp.where(upper_open, x < upper, x <= upper)
+    first = jnp.min(jnp.where(ok, len(found), position))
+    codes = jnp.asarray([code for code, _, _ in found] + [0], jnp.int32)
+    return codes[first]

@@ -204,17 +204,36 @@ def run_filters(jobs: dict, states: dict):
     """Several cascades over several signals in one pass over the samples: ``jobs`` is
     ``{key: (sections, values (T, ...))}`` (every ``values`` with the same T), ``states`` the cascades'
     states by the same keys ((n_sections, 2, ...) each); returns ``(outputs {key: (T, ...)}, final
-    states)``.  No jobs: ``({}, states)``."""
+    states)``.  No jobs: ``({}, states)``.
+
+    The signals run side by side as the channels of one cascade: each job's elements are channels with
+    its coefficients, and a job of fewer sections passes through identity sections (``b = a = (1, 0, 0)``:
+    its output and state unchanged, bit for bit), so that each sample is one step of one cascade (one
+    fused kernel in the loop, not one per job)."""
     if not jobs:
         return {}, states
     keys = sorted(jobs)
+    n = max(jobs[k][0][0].shape[0] for k in keys)
+    identity = jnp.asarray([1.0, 0.0, 0.0])
+    shapes = {k: jnp.shape(jobs[k][1])[1:] for k in keys}
+    widths = [math.prod(shapes[k]) for k in keys]
 
-    def step(st, xs):
-        out = [_cascade_step(jobs[k][0], s, x) for k, s, x in zip(keys, st, xs)]
-        return tuple(o[0] for o in out), tuple(o[1] for o in out)
+    def channels(k, c):  # (n, 3) coefficients of job k, padded to n sections, on its c channels
+        pad = jnp.broadcast_to(identity.astype(c.dtype), (n - c.shape[0], 3))
+        return jnp.broadcast_to(jnp.concatenate([c, pad])[:, :, None], (n, 3, widths[keys.index(k)]))
 
-    final, ys = jax.lax.scan(step, tuple(states[k] for k in keys), tuple(jobs[k][1] for k in keys))
-    return dict(zip(keys, ys)), dict(zip(keys, final))
+    b = jnp.concatenate([channels(k, jobs[k][0][0]) for k in keys], axis=-1)
+    a = jnp.concatenate([channels(k, jobs[k][0][1]) for k in keys], axis=-1)
+    values = jnp.concatenate([jnp.reshape(jobs[k][1], (-1, w)) for k, w in zip(keys, widths)], axis=-1)
+    state = jnp.concatenate([jnp.concatenate([jnp.reshape(states[k], (-1, 2, w)),
+                                              jnp.zeros((n - jnp.shape(states[k])[0], 2, w), values.dtype)])
+                             for k, w in zip(keys, widths)], axis=-1)
+    final, ys = jax.lax.scan(lambda st, xn: _cascade_step((b, a), st, xn), state, values)
+    cuts = np.cumsum([0] + widths)
+    outputs = {k: jnp.reshape(ys[:, lo:hi], (-1,) + shapes[k]) for k, lo, hi in zip(keys, cuts, cuts[1:])}
+    finals = {k: jnp.reshape(final[:jnp.shape(states[k])[0], :, lo:hi], jnp.shape(states[k]))
+              for k, lo, hi in zip(keys, cuts, cuts[1:])}
+    return outputs, finals
 
 
 def weight(values, dt, name: str = "Wk"):

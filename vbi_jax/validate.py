@@ -12,7 +12,6 @@ import math
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 
@@ -70,8 +69,8 @@ class Range:
     strict where ``*_open``; ``allow_inf`` admits ``+inf`` (a limit that is explicitly absent).
 
     One declaration serves both checks: :meth:`check` raises on concrete values before anything is
-    compiled; :meth:`holds` is its traced twin, which a rollout turns into the run status
-    ``"invalid parameter"`` (:mod:`vbi_jax.admissible`)."""
+    compiled; its traced twin, :func:`vbi_jax.admissible.first_invalid`, tests the same bounds inside a
+    rollout and turns a value outside them into the run status ``"invalid parameter"``."""
 
     lower: float | None = None
     upper: float | None = None
@@ -84,16 +83,6 @@ class Range:
         values; tracers pass)."""
         check_real(name, value, lower=self.lower, upper=self.upper, lower_open=self.lower_open,
                    upper_open=self.upper_open, allow_inf=self.allow_inf)
-
-    def holds(self, value: Any):
-        """Whether every element of ``value`` lies in the range (a traced bool scalar)."""
-        x = jnp.asarray(value)
-        ok = jnp.isfinite(x) | (self.allow_inf & (x == jnp.inf))
-        if self.lower is not None:
-            ok &= (x > self.lower) if self.lower_open else (x >= self.lower)
-        if self.upper is not None:
-            ok &= (x < self.upper) if self.upper_open else (x <= self.upper)
-        return jnp.all(ok)
 
     def __str__(self) -> str:
         lo = "-inf" if self.lower is None else f"{self.lower:g}"
