@@ -310,6 +310,17 @@ def test_traced_bounds_are_closed_or_open_as_declared_and_the_first_bad_paramete
     assert "invalid parameter speed " in vj.trajectory.describe_status(status, failed, RUN.dt)
     status, failed, _ = traced_run({**NOMINAL, "kp": -1.0, "tau": -1e-3})
     assert "invalid parameter PID.kp " in vj.trajectory.describe_status(status, failed, RUN.dt)
+    # a profile of more than admissible.SMALL numbers is tested as one value: a NaN among 200 is still named
+
+    def rough(amplitude):
+        track = vj.irregularity.Profile(amplitude, jnp.linspace(0.1, 2.0, 200), jnp.zeros(200))
+        tr = vj.simulate(BOGIE, BRIDGE, speed=80.0, run=RUN, track=track)
+        return tr.status, tr.failed_step
+
+    amplitudes = jnp.full(200, 1e-4)
+    assert int(jax.jit(rough)(amplitudes)[0]) == 0
+    status, failed = jax.jit(rough)(amplitudes.at[150].set(jnp.nan))
+    assert "invalid parameter track " in vj.trajectory.describe_status(status, failed, RUN.dt)
 
 
 def test_a_gradient_at_an_invalid_traced_parameter_is_nan_and_check_raises():

@@ -40,6 +40,9 @@ PARAMETERS = (("speed", str(POSITIVE)), ("track", "finite numbers"),
 FIRST_CODE = 3
 """The status code of the first entry of :data:`PARAMETERS` (codes 0–2: ok, non-finite, out of bounds)."""
 INDEX = {name: i for i, (name, _) in enumerate(PARAMETERS)}
+SMALL = 64
+"""Values of at most this many elements are tested element by element with their bounds stored per element
+(:func:`first_invalid`)."""
 STABLE = Range(upper=RK4_STABILITY_LIMIT)
 """``dt · ω_max`` of the bridge's highest mode: at most the RK4 stability limit (a NaN counts as infinite)."""
 
@@ -87,26 +90,38 @@ def checks(crossing) -> list:
     return [(FIRST_CODE + INDEX[name], value, accepted) for name, value, accepted in found]
 
 
+def _bounds(accepted: Range) -> tuple:
+    """``(lower, upper, lower_open, upper_open, allow_inf)`` of a range, its missing bounds infinite."""
+    return (-np.inf if accepted.lower is None else accepted.lower,
+            np.inf if accepted.upper is None else accepted.upper,
+            accepted.lower_open, accepted.upper_open, accepted.allow_inf)
+
+
+def _within(x, lower, upper, lower_open, upper_open, allow_inf):
+    """Elementwise: ``x`` lies in the range given by the bounds (scalars, or arrays of ``x``'s shape)."""
+    ok = jnp.isfinite(x) | (allow_inf & (x == jnp.inf))
+    return ok & jnp.where(lower_open, x > lower, x >= lower) & jnp.where(upper_open, x < upper, x <= upper)
+
+
 def first_invalid(crossing):
     """The status code of the first parameter of ``crossing`` out of its range, 0 if none (int32).
 
-    Every element of every checked value is tested at once, against its own bounds: one fused test
-    instead of one per parameter (each a kernel of its own in the compiled program)."""
+    The parameters' elements are tested at once, each against its own bounds: one fused test instead of
+    one per parameter (each a kernel of its own in the compiled program).  A value of more than
+    :data:`SMALL` elements (a rail profile) is tested alone against its range's scalar bounds and enters
+    as one element, so that no bound is stored per element of it."""
     found = checks(crossing)
-    values = [jnp.ravel(jnp.asarray(value)) for _, value, _ in found]
-    x = jnp.concatenate([v.astype(jnp.result_type(*values, float)) for v in values])
-
-    def per_element(attribute):
-        return np.concatenate([np.full(v.shape, attribute(accepted, i)) for i, (v, (_, _, accepted))
-                               in enumerate(zip(values, found))])
-
-    # the bounds in the values' dtype, as a Python float bound would be compared
-    lower = jnp.asarray(per_element(lambda r, _: -np.inf if r.lower is None else r.lower), x.dtype)
-    upper = jnp.asarray(per_element(lambda r, _: np.inf if r.upper is None else r.upper), x.dtype)
-    lower_open, upper_open = per_element(lambda r, _: r.lower_open), per_element(lambda r, _: r.upper_open)
-    allow_inf, position = per_element(lambda r, _: r.allow_inf), per_element(lambda _, i: i)
-    ok = jnp.isfinite(x) | (allow_inf & (x == jnp.inf))
-    ok &= jnp.where(lower_open, x > lower, x >= lower) & jnp.where(upper_open, x < upper, x <= upper)
+    dtype = jnp.result_type(*(value for _, value, _ in found), float)
+    values, ranges = [], []
+    for _, value, accepted in found:
+        v = jnp.ravel(jnp.asarray(value)).astype(dtype)
+        if v.size > SMALL:
+            v, accepted = jnp.where(jnp.all(_within(v, *_bounds(accepted))), 0.0, jnp.nan)[None].astype(dtype), REAL
+        values.append(v)
+        ranges.append(_bounds(accepted))
+    per_element = [np.concatenate([np.full(v.shape, bound[i]) for v, bound in zip(values, ranges)]) for i in range(5)]
+    lower, upper = (jnp.asarray(b, dtype) for b in per_element[:2])  # in the values' dtype, as a Python float
+    ok = _within(jnp.concatenate(values), lower, upper, *per_element[2:])
+    position = np.concatenate([np.full(v.shape, i) for i, v in enumerate(values)])
     first = jnp.min(jnp.where(ok, len(found), position))
-    codes = jnp.asarray([code for code, _, _ in found] + [0], jnp.int32)
-    return codes[first]
+    return jnp.asarray([code for code, _, _ in found] + [0], jnp.int32)[first]
