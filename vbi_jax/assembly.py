@@ -209,10 +209,14 @@ def rigid_track_matrices(vehicle):
     arrays: its masses, stiffness and damping on rigid track, its actuators' input matrix
     (:func:`input_blocks`) and ``L = Σ_j a_j a_jᵀ`` over the actuators' lines (a unit spring along every
     actuator adds ``L`` to the stiffness).  Compiled once per vehicle structure: validation calls it on
-    every run, so it must cost microseconds.  It runs the compiled program itself (ahead of time), so that
-    under an outer trace it still returns numbers; under ``jax.ensure_compile_time_eval`` every constant of
-    the model's assembly would run eagerly while tracing, each compiling a program of its own."""
-    return tuple(np.asarray(a, dtype=float) for a in _rigid_track_matrices.lower(vehicle).compile()(vehicle))
+    every run, so it must cost microseconds: the jitted call.  Under an outer trace that call only stages
+    the program into the outer one, so there the compiled program is run itself (ahead of time), which
+    returns numbers; ``jax.ensure_compile_time_eval`` would instead run every constant of the model's
+    assembly eagerly while tracing, each compiling a program of its own."""
+    out = _rigid_track_matrices(vehicle)
+    if any(isinstance(a, jax.core.Tracer) for a in out):
+        out = _rigid_track_matrices.lower(vehicle).compile()(vehicle)
+    return tuple(np.asarray(a, dtype=float) for a in out)
 
 
 def fastest_rate(vehicle, line_stiffness: float = 0.0, line_damping: float = 0.0) -> float:
