@@ -198,6 +198,38 @@ def test_adam_rejects_non_finite_steps_and_shrinks():
     assert r.metrics["after"]["cost"] <= r.metrics["before"]["cost"]
 
 
+def test_lbfgs_stops_at_a_rejected_step_from_a_fresh_state_which_would_repeat_exactly():
+    # Coarse accelerometer steps (5 mm/s²) make the cost piecewise constant at small scales, so line
+    # searches fail.  A rejection resets L-BFGS's memory; the next step searches along the gradient, and
+    # when that is rejected too the loop stops: a third step from the same point would repeat the second
+    # to the last bit (checked with the compiled step itself), so it would only spend evaluations.
+    sensors = vj.Sensors(accelerometer=vj.sensors.Channel(quantum=0.005), deflection=vj.sensors.Channel())
+    controller = vj.Skyhook(2e4, vj.Actuator(force_limit=1000.0), sensors=sensors)
+    run, opt = vj.Run(duration=0.3, dt=2e-4), tuning.Optimizer(max_steps=30, rtol=0.0)
+    r = tuning.tune(BOGIE, BRIDGE, controller, speeds=SPEED, run=run, optimizer=opt)
+    accepted = r.history["accepted"]
+    assert r.status == "converged" and len(accepted) < opt.max_steps + 1
+    assert not accepted[-1] and not accepted[-2]
+    assert all(a or b for a, b in zip(accepted[1:-2], accepted[2:-1]))  # never two rejections before the end
+    prep = prepare(BOGIE, BRIDGE, controller, speeds=SPEED, run=run, optimizer=opt)
+    state = optimize.init_state(prep.method, jnp.asarray(prep.space.coordinates(prep.template)))
+
+    def step(s):
+        return optimize.compiled_step(optimize.strong(s), prep.data, jnp.asarray(True), structure=prep.structure,
+                                      method=prep.method)
+
+    states = [step(state)._replace(opt_state=state.opt_state)]  # the start evaluated, a fresh optimiser state
+    for _ in range(len(accepted) - 1):  # the loop's iterations again, to its last (the second rejection)
+        states.append(step(states[-1]))
+    assert [bool(s.accepted) for s in states[1:]] == list(accepted[1:])
+    third = step(states[-1])
+    for a, b in zip(jax.tree_util.tree_leaves(states[-1]._replace(evaluations=0)),
+                    jax.tree_util.tree_leaves(third._replace(evaluations=0))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    spent = [int(b.evaluations - a.evaluations) for a, b in zip(states[-2:], [states[-1], third])]
+    assert spent[0] == spent[1] > 1
+
+
 def test_adam_lowers_the_cost():
     r = tuning.tune(BOGIE, BRIDGE, limited(vj.Skyhook(c_sky=5000.0), 500.0), speeds=SPEED, run=vj.Run(duration=0.4),
                     optimizer=tuning.Optimizer("adam", max_steps=15, rtol=0.0))

@@ -51,8 +51,10 @@ class Outcome(NamedTuple):
 
 class Stopping(NamedTuple):
     """When a member stops: ``rtol`` relative improvement of an accepted step for ``patience`` steps,
-    a gradient norm below ``gtol`` (of the log-cost), ``max_rejections`` rejected steps in a row (3 for
-    L-BFGS: no decrease along any direction tried), or ``max_steps``."""
+    a gradient norm below ``gtol`` (of the log-cost), ``max_rejections`` rejected steps in a row, or
+    ``max_steps``.  L-BFGS stops (converged) at a rejected step from a fresh state: the first
+    iteration's, or the one after a rejection, which reset the memory (no decrease along the L-BFGS
+    direction nor along the gradient; a further step would repeat that search exactly)."""
 
     max_steps: int
     rtol: float
@@ -161,7 +163,8 @@ def _iterate(d: Driver, state, stopping: Stopping, callback, start, hist, loop, 
         gnorm = np.linalg.norm(d.col(state.grad), axis=-1)
         theta_now, evaluations = d.col(state.theta), d.col(state.evaluations)
         for i in np.flatnonzero(book["active"]):
-            status[i] = _judge(book, i, bool(ok[i]), value[i], gnorm[i], theta_now[i], stopping, d.method) or status[i]
+            status[i] = _judge(book, i, bool(ok[i]), value[i], gnorm[i], theta_now[i], stopping, d.method,
+                               it == 1) or status[i]
         for key, v in (("cost", costs(value)), ("grad_norm", gnorm), ("theta", theta_now),
                        ("evaluations", evaluations.copy()), ("accepted", ok.copy())):
             hist[key].append(v)
@@ -175,8 +178,10 @@ def _iterate(d: Driver, state, stopping: Stopping, callback, start, hist, loop, 
                    wall_time=time.perf_counter() - start, compile_time=float(book["compile_time"]))
 
 
-def _judge(book: dict, i: int, ok: bool, value, gnorm, theta, stopping: Stopping, method: Method) -> str | None:
-    """Update member ``i``'s bookkeeping after a step; its new status if it stops, else None."""
+def _judge(book: dict, i: int, ok: bool, value, gnorm, theta, stopping: Stopping, method: Method,
+           first: bool) -> str | None:
+    """Update member ``i``'s bookkeeping after a step (``first``: the loop's first iteration, from the
+    start's fresh optimiser state); its new status if it stops, else None."""
     if ok:
         book["rejected"][i] = 0
         rel = -np.expm1(value - book["prev"][i])  # relative improvement of the cost (values are logs)
@@ -192,9 +197,12 @@ def _judge(book: dict, i: int, ok: bool, value, gnorm, theta, stopping: Stopping
     if book["rejected"][i] >= stopping.max_rejections:
         book["active"][i] = False
         return "stalled"
-    if method.name == "lbfgs" and book["rejected"][i] >= 3:
+    if method.name == "lbfgs" and (book["rejected"][i] >= 2 or first):
+        # A rejected step resets L-BFGS's memory, so the next one searches along the gradient; a step
+        # from that fresh state (or from the start's) is a function of the point alone, and once it is
+        # rejected, another from the same point would repeat it to the last bit.
         book["active"][i] = False
-        return "converged"  # no decrease along any direction tried
+        return "converged"  # no decrease along the L-BFGS direction nor the gradient
     return None
 
 
