@@ -12,7 +12,8 @@ import pytest
 import tuning
 import vbi_jax as vj
 from tuning import problem
-from tuning.tuner import metrics_at, prepare
+from tuning.measure import memoised, metrics_at, union
+from tuning.tuner import prepare
 from vbi_jax import lqg
 
 BOGIE, BRIDGE = vj.paper_bogie(), vj.paper_bridge()
@@ -84,6 +85,42 @@ def test_holdout_is_measured_not_tuned(tracks):
     assert r.to_json()["metrics"]["validation"]["after"]["cost"] == g["validation"]
     no_holdout = tuning.tune(BOGIE, BRIDGE, sky, speeds=[SPEED], run=RUN, optimizer=tuning.Optimizer(max_steps=1))
     assert no_holdout.generalisation() is None
+
+
+def test_training_and_held_out_reports_come_from_one_program(tracks):
+    # The held-out set (other speed, track, seed and ±10 % body mass) is stacked after the training set into one
+    # problem: one program is lowered for both reports, and every entry's figures are those its own set's
+    # problem gives (each keeps its own rail table; 1e-9: the entries run in other batches, and the sensors'
+    # quantisation turns a last-bit difference into a quantum).
+    sky = vj.Skyhook(2e4, ACT, sensors=vj.Sensors())
+    kw = dict(run=RUN, objective="rms_body_acc_wk", constraints={"max_stroke": 0.03})
+    train = prepare(BOGIE, BRIDGE, sky, speeds=[SPEED], tracks=tracks[:1], seeds=[0], **kw)
+    held = prepare(BOGIE, BRIDGE, sky, speeds=[280 / 3.6], tracks=tracks[1:], seeds=[11, 12],
+                   scenarios=tuning.scenario_grid(BOGIE, BRIDGE, body_mass=0.1), **kw)
+    assert np.shape(train.entries[0].track.values) != np.shape(held.entries[0].track.values)
+    lowered = []
+    def listener(event, seconds, fun_name="", **_):
+        if event.endswith("to_mlir_module_duration") and "entry_values" in fun_name:
+            lowered.append(fun_name)
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        measure = memoised(train, held)
+        theta = train.space.coordinates(train.template) + 0.1
+        both = measure(theta), measure(theta, True)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert len(lowered) == 1 and union(train, held) is not None
+    for got, prep in zip(both, (train, held)):
+        alone = metrics_at(prep, theta)
+        assert len(got["entries"]) == len(alone["entries"]) == len(prep.entries)
+        assert got["cost"] == pytest.approx(alone["cost"], rel=1e-9)
+        for a, b in zip(got["entries"], alone["entries"]):
+            assert a.keys() == b.keys() and a["seed"] == b["seed"] and a["scenario"] == b["scenario"]
+            for k in ("objective", "max_stroke", "rms_force", "max_wheel_unloading"):
+                assert a[k] == pytest.approx(b[k], rel=1e-9)
+    # sets that cannot be stacked (rough track on one, smooth on the other) are measured apart
+    assert union(train, prepare(BOGIE, BRIDGE, sky, speeds=[280 / 3.6], seeds=[11], **kw)) is None
 
 
 @pytest.mark.parametrize("kwargs, needle", [

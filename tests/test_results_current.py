@@ -15,7 +15,8 @@ import pytest
 
 import tuning
 import vbi_jax as vj
-from tuning.tuner import metrics_at, prepare
+from tuning.measure import metrics_at
+from tuning.tuner import prepare
 from vbi_app.studies import control, paper, rough_track, train, tuning_cases
 
 RESULTS = pathlib.Path(__file__).resolve().parents[1] / "results"

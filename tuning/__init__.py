@@ -7,7 +7,8 @@ comfort-versus-force front over a range of force limits.  The option objects: :c
 gains, bounds, per actuator), :class:`Optimizer`, :class:`Checkpoint` and the objective
 (:class:`Objective`, or a string such as ``"rms_body_acc+1e-5*rms_force"``); the crossings are a
 :class:`vbi_jax.Run`.  Objectives in :mod:`tuning.objectives`, the gain coordinates in
-:mod:`tuning.gains`, the problem (entries, groups, cost) in :mod:`tuning.problem`, the optax step in
+:mod:`tuning.gains`, the problem (entries, groups, cost) in :mod:`tuning.problem`, its reports at given gains
+in :mod:`tuning.measure`, the optax step in
 :mod:`tuning.optimize` and its host loop in :mod:`tuning.loop`.
 """
 

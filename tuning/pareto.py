@@ -20,7 +20,8 @@ import numpy as np
 import vbi_jax as vj
 
 from . import loop, problem
-from .tuner import METRIC_NAMES, concrete, prepare, stopping, tune
+from .measure import METRIC_NAMES
+from .tuner import concrete, prepare, stopping, tune
 
 
 class ParetoResult(NamedTuple):

@@ -152,9 +152,14 @@ def group_entries(entries: list[Entry], groups: int) -> list[list[Entry]]:
     """At most ``groups`` groups of one size of entries of similar length, each run up to its longest
     entry (:func:`vbi_jax.sweep.equal_groups`: as few as do nearly the least padded work).  The last
     group is padded to the size with copies of its last entry (:func:`build` drops their results)."""
-    best = equal_groups([e.n_steps for e in entries], groups)
-    size = len(best[0])
-    return [[entries[i] for i in g] + [entries[g[-1]]] * (size - len(g)) for g in best]
+    return pad_groups(entries, equal_groups([e.n_steps for e in entries], groups))
+
+
+def pad_groups(entries: list[Entry], indices: list[list[int]]) -> list[list[Entry]]:
+    """The entries in groups of ``indices`` (:func:`vbi_jax.sweep.equal_groups`), the shorter last one
+    padded to the first's size with copies of its last entry."""
+    size = len(indices[0])
+    return [[entries[i] for i in g] + [entries[g[-1]]] * (size - len(g)) for g in indices]
 
 
 def _stack(items):

@@ -41,9 +41,8 @@ from . import objectives as obj
 from . import loop, optimize, problem
 from .checkpoint import Checkpoint
 from .gains import TUNABLE, Gains, GainSpace, gain_space
+from .measure import memoised, per_entry
 from .result import Settings, TuneResult
-
-METRIC_NAMES = obj.TERMS
 
 
 def _speeds(speeds) -> tuple[float, ...]:
@@ -172,37 +171,6 @@ def prepare(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), obje
     return Prepared(template, space, data, structure, optimizer.method_settings(), entries, order, settings)
 
 
-_entry_values = jax.jit(problem.entry_values, static_argnames=("structure", "names"))
-
-
-def metrics_at(prepared: Prepared, theta) -> dict:
-    """Per-entry objective and metric values at coordinates ``θ`` (one forward pass, jit-compiled)."""
-    j, excess, terms = _entry_values(jnp.asarray(theta), prepared.data, prepared.structure, METRIC_NAMES)
-    entries = []
-    for i, e in enumerate(prepared.order):
-        row = {"scenario": e.scenario, "speed_m_s": e.speed, "speed_kmh": e.speed * 3.6, "track": e.track_index,
-               **({} if e.seed is None else {"seed": e.seed}), "objective": float(j[i]), "force_excess": float(excess[i])}
-        row.update({n: float(terms[n][i]) for n in METRIC_NAMES})
-        entries.append(row)
-    entries.sort(key=lambda r: (r["scenario"], r["speed_m_s"], -1 if r["track"] is None else r["track"],
-                                r.get("seed", -1)))
-    objective = prepared.settings.objective
-    jj = np.asarray(j) * (1 + objective.penalty * np.asarray(excess))
-    if objective.reduction == "mean":
-        cost = float(np.mean(jj))
-    else:
-        tau = objective.temperature
-        logs = np.log(jj) / tau
-        cost = float(np.exp(tau * (np.log(np.mean(np.exp(logs - logs.max()))) + logs.max())))
-    mean = {n: float(np.mean([r[n] for r in entries])) for n in ("objective",) + METRIC_NAMES}
-    return {"cost": cost, "entries": entries, "mean": mean}
-
-
-def per_entry(metrics: dict, names) -> dict:
-    """``{name: [value per entry]}`` from :func:`metrics_at`'s result."""
-    return {n: [row[n] for row in metrics["entries"]] for n in names}
-
-
 def tune(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objective=obj.DEFAULT,
          gains: Gains = Gains(), optimizer: optimize.Optimizer = optimize.Optimizer(), scenarios=None,
          tracks=None, constraints=None, seeds=None, validation: Holdout | None = None,
@@ -264,7 +232,7 @@ def tune(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objecti
     opt = prep.settings.optimizer
     reporter = loop.Progress(prep.space.names, prep.settings.objective.units, opt.max_steps,
                              lambda th: prep.space.values(jnp.asarray(th)), enabled=bool(progress))
-    measure = memoised_metrics(prep)
+    measure = memoised(prep, held)
     found = _optimise(prep, theta0, checkpoint, signature, reporter, measure)
     reporter.close()
     outs = found.outs
@@ -274,7 +242,7 @@ def tune(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objecti
     status = _constrained(prep.settings.constraints, found, before, after, history) or outs[-1].status[0]
     metrics = {"before": before, "after": after}
     if held is not None:
-        metrics["validation"] = validated(held, theta0, found)
+        metrics["validation"] = validated(measure, held.settings.constraints, theta0, found)
     evaluations = int(history["evaluations"][-1])
     return TuneResult(controller=tuned, start=prep.template, history=history, metrics=metrics,
                       settings=prep.settings, status=status, evaluations=evaluations,
@@ -304,10 +272,10 @@ def _constrained(c: cons.Constraints, found: cons.Solution, before: dict, after:
     return None if all(v["satisfied"] for v in after["constraints"].values()) else "infeasible"
 
 
-def validated(held: Prepared, theta0, found: cons.Solution) -> dict:
-    """The validation set's metrics at the start and at the tuned gains (with the constraints' report)."""
-    c = held.settings.constraints
-    out = {"before": metrics_at(held, theta0), "after": metrics_at(held, found.theta)}
+def validated(measure, c: cons.Constraints, theta0, found: cons.Solution) -> dict:
+    """The held-out set's reports (``measure(θ, held_out=True)``, :func:`tuning.measure.memoised`) at the
+    start and at the tuned gains, with the constraints' report."""
+    out = {"before": dict(measure(theta0, True)), "after": dict(measure(found.theta, True))}
     for key in out if c else ():
         m = out[key]
         m["constraints"] = cons.report(c, per_entry(m, c.names), found.multipliers if key == "after" else
@@ -356,7 +324,7 @@ def _round_checkpoint(checkpoint: Checkpoint | None, k: int) -> Checkpoint | Non
 def _optimise(prep: Prepared, theta0, checkpoint, signature: str, reporter, measure) -> cons.Solution:
     """One run of the loop without constraints; with them, the augmented Lagrangian's rounds
     (:func:`tuning.constraints.solve`), each a run of the loop with that round's multipliers and ρ
-    (round ``k`` > 0 checkpointed beside the first).  ``measure(theta)``: :func:`metrics_at` there."""
+    (round ``k`` > 0 checkpointed beside the first).  ``measure(theta)``: the training set's report there."""
     opt, c = prep.settings.optimizer, prep.settings.constraints
     if not c:
         out = loop.run(theta0, prep.data, prep.structure, prep.method, stopping(opt), callback=reporter,
@@ -375,20 +343,6 @@ def _optimise(prep: Prepared, theta0, checkpoint, signature: str, reporter, meas
         return c.values(per_entry(m, c.names)), m["cost"]
 
     return cons.solve(c, theta0, run_round, assess)
-
-
-def memoised_metrics(prep: Prepared):
-    """:func:`metrics_at` of ``prep`` that evaluates each point once (the rounds assess the start and
-    the end, which the result reports again)."""
-    measured: dict = {}
-
-    def measure(theta) -> dict:
-        key = np.asarray(theta, float).tobytes()
-        if key not in measured:
-            measured[key] = metrics_at(prep, theta)
-        return measured[key]
-
-    return measure
 
 
 def stopping(optimizer: optimize.Optimizer) -> loop.Stopping:
