@@ -53,6 +53,9 @@ FORCE_LIMIT = 5000.0
 APPROACH = 60.0
 """[m] of rough track before the span, over which the profile fades in (the front car's)."""
 N_COMPONENTS = 256
+SWEEP_GROUPS = 3
+"""The speed sweep's groups of entries of similar length (:func:`vbi_jax.sweep.equal_groups`): 36 speeds in
+three groups of 12 run fewer padded steps than the default two of 18 (``docs/performance.md``, "Sweeps")."""
 TUNE_SPEEDS_KMH = (250.0, 350.0)
 """The tuning's speeds: the second resonance (f1·D/2 = 250 km/h) and the design speed."""
 VALID_KMH = (300.0,)
@@ -108,7 +111,8 @@ def sweep(formation: str, name: str, control, bridge, speeds, dt: float, n_compo
     the first validation track."""
     trn = vj.zeng2014_train(formation, "primary" if name == "passive" else name)
     track = tracks(VALID_TRACKS[:1], n_components)[0]
-    return vj.sweep(trn, bridge, control, speeds, run=crossing_run(dt), track=track, progress=False)
+    return vj.sweep(trn, bridge, control, speeds, run=crossing_run(dt), track=track, progress=False,
+                    groups=SWEEP_GROUPS)
 
 
 def _tune(formation: str, actuation: str, bridge, dt: float, max_steps: int, speeds_kmh, valid_kmh, n_components):
