@@ -112,8 +112,8 @@ def union(training, held) -> Union | None:
 
 
 def memoised(training, held=None):
-    """``measure(θ, held=False)``: the training set's (or with ``held``, the held-out set's) report at
-    ``θ``, each point evaluated once (the augmented Lagrangian's rounds assess the start and the end,
+    """``measure(θ, held_out=False)``: the training set's (or with ``held_out``, the ``held`` set's) report
+    at ``θ``, each point evaluated once (the augmented Lagrangian's rounds assess the start and the end,
     which the result reports again); with a held-out set the two come from one program where
     :func:`union` can stack them."""
     joint = None if held is None else union(training, held)
