@@ -99,6 +99,7 @@ def test_training_and_held_out_reports_come_from_one_program(tracks):
                    scenarios=tuning.scenario_grid(BOGIE, BRIDGE, body_mass=0.1), **kw)
     assert np.shape(train.entries[0].track.values) != np.shape(held.entries[0].track.values)
     lowered = []
+
     def listener(event, seconds, fun_name="", **_):
         if event.endswith("to_mlir_module_duration") and "entry_values" in fun_name:
             lowered.append(fun_name)

@@ -79,10 +79,10 @@ class Union(NamedTuple):
 
 
 def _layout(e) -> tuple:
-    """What two entries must share to be stacked: the trees and shapes of the vehicle and bridge, and
-    whether the entry has a track and a seed."""
+    """What two entries must share to be stacked: the trees and shapes of the vehicle and bridge, and the
+    trees of the track and the seed (none, or one of a kind; a table's length may differ: :func:`_padded`)."""
     leaves, tree = jax.tree_util.tree_flatten((e.vehicle, e.bridge))
-    return tree, tuple(np.shape(x) for x in leaves), e.track is None, e.seed is None
+    return tree, tuple(np.shape(x) for x in leaves), jax.tree_util.tree_structure((e.track, e.seed))
 
 
 def _padded(track, rows: int):
@@ -99,16 +99,15 @@ def union(training, held) -> Union | None:
     entries = list(training.entries) + list(held.entries)
     if len({_layout(e) for e in entries}) != 1:
         return None
+    stacked = entries
     if entries[0].track is not None:
         rows = max(np.shape(e.track.values)[0] for e in entries)
-        entries = [e._replace(track=_padded(e.track, rows)) for e in entries]
+        stacked = [e._replace(track=_padded(e.track, rows)) for e in entries]
     best = equal_groups([e.n_steps for e in entries], default_groups(len(entries)))
-    grouped = problem.pad_groups(entries, best)
     s, settings = training.structure, training.settings
-    data, structure = problem.build(entries, grouped, training.template, training.space, settings.objective,
-                                    settings.run, s.control_every, s.executor, settings.constraints)
-    originals = list(training.entries) + list(held.entries)
-    return Union(data, structure, [originals[i] for g in best for i in g])
+    data, structure = problem.build(stacked, problem.pad_groups(stacked, best), training.template, training.space,
+                                    settings.objective, settings.run, s.control_every, s.executor, settings.constraints)
+    return Union(data, structure, [entries[i] for g in best for i in g])
 
 
 def memoised(training, held=None):
@@ -131,4 +130,3 @@ def memoised(training, held=None):
         return measured[key]
 
     return measure
-
