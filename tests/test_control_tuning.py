@@ -42,6 +42,13 @@ def test_observer_gain_is_tuned_relative_to_its_start():
     assert np.all(np.asarray(moved.K)[K == 0] == 0)
     with pytest.raises(ValueError, match="'K' only"):
         tuning.gain_space(ctrl, 2, tuning.Gains(names=("A",)))
+    # the start is not static: designs of other weights are one compiled problem, each relative to its own K
+    other = lqg.lqg(BOGIE, SPEED, ACT, vj.Sensors(), DT, lqg.Weights(force=4000.0))
+    a, b = (prepare(BOGIE, BRIDGE, c, speeds=SPEED, run=RUN) for c in (ctrl, other))
+    assert a.structure == b.structure and hash(a.structure) == hash(b.structure) and a.space != b.space
+    for prep, c in ((a, ctrl), (b, other)):
+        got = prep.structure.space.controller(prep.template, jnp.asarray(theta)).K
+        np.testing.assert_array_equal(got, tuning.gain_space(c, 2).controller(c, jnp.asarray(theta)).K)
 
 
 def test_the_tuner_keeps_every_actuator_limit(tracks):
@@ -85,6 +92,25 @@ def test_holdout_is_measured_not_tuned(tracks):
     assert r.to_json()["metrics"]["validation"]["after"]["cost"] == g["validation"]
     no_holdout = tuning.tune(BOGIE, BRIDGE, sky, speeds=[SPEED], run=RUN, optimizer=tuning.Optimizer(max_steps=1))
     assert no_holdout.generalisation() is None
+    # tuning.evaluate measures a controller as the tuning measured its start, by that tuning's compiled report
+    # program: the start's reports to the last bit, and another gain's with nothing lowered
+    lowered = []
+
+    def listener(event, seconds, fun_name="", **_):
+        if event.endswith("to_mlir_module_duration") and "entry_values" in fun_name:
+            lowered.append(fun_name)
+
+    kw = dict(speeds=[SPEED], run=RUN, objective="rms_body_acc_wk", tracks=tracks[:1], seeds=[0], validation=held,
+              optimizer=tuning.Optimizer(max_steps=2))
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        start = tuning.evaluate(BOGIE, BRIDGE, sky, **kw)
+        other = tuning.evaluate(BOGIE, BRIDGE, vj.Skyhook(3e4, ACT, sensors=vj.Sensors()), **kw)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert lowered == []
+    assert start == {"training": r.metrics["before"], "validation": r.metrics["validation"]["before"]}
+    assert other["training"]["cost"] != start["training"]["cost"] and set(other) == {"training", "validation"}
 
 
 def test_training_and_held_out_reports_come_from_one_program(tracks):

@@ -92,6 +92,12 @@ def test_reproduce_control_quick_writes_every_file(tmp_path):
     # every tuning reports its training and validation costs and the gap between them
     for name, t in summary["tuning"].items():
         assert t["gap"] == pytest.approx(t["validation"] / t["training"] - 1), name
+        # the tuned kinds' rows are their tunings' own reports (the paper's PID and the LQG design are starts)
+        start = {"PID tuned": "PID (paper gains)", "LQG, K tuned": "LQG"}.get(name)
+        for key in ("training", "validation"):
+            assert rows[name][key]["rms_body_acc_wk"] == pytest.approx(t[key], rel=1e-12), name
+            if start:
+                assert rows[start][key]["rms_body_acc_wk"] == pytest.approx(t[f"{key}_start"], rel=1e-12), name
     assert all({"claim", "value", "met"} <= set(c) for c in summary["checks"])
     readme = (out / "README.md").read_text()
     assert "quick mode" in readme and "| LQG |" in readme and out / "README.md" in paths

@@ -65,14 +65,17 @@ def default_gains(controller) -> tuple[str, ...]:
 
 class Matrix(NamedTuple):
     """A signed matrix gain tuned relative to its start: its ``shape``, the flat indices ``tuned`` of its
-    nonzero entries and ``start`` (every entry, flattened)."""
+    nonzero entries and ``start`` (every entry, flattened; ``None`` in a compiled problem's structure:
+    :meth:`GainSpace.structural`)."""
 
     shape: tuple[int, ...]
     tuned: tuple[int, ...]
-    start: tuple[float, ...]
+    start: tuple[float, ...] | None
 
-    def value(self, theta):
-        base = jnp.asarray(self.start)
+    def value(self, theta, base=None):
+        """The matrix at ``θ``: ``base`` (an array of ``shape``; default ``start``) with its tuned entries
+        scaled by ``1 + θ``."""
+        base = jnp.ravel(jnp.asarray(self.start if base is None else base))
         idx = jnp.asarray(self.tuned)
         return jnp.reshape(base.at[idx].set(base[idx] * (1.0 + theta)), self.shape)
 
@@ -114,8 +117,20 @@ class GainSpace(NamedTuple):
         return out
 
     def controller(self, template, theta):
-        """``template`` with the tuned gains replaced by those of ``θ`` (works on traced ``θ``)."""
+        """``template`` with the tuned gains replaced by those of ``θ`` (works on traced ``θ``); a matrix gain
+        is taken relative to the template's own (in a tuning, the start)."""
+        if self.matrix is not None:
+            name = self.names[0]
+            return dataclasses.replace(template, **{name: self.matrix.value(theta, getattr(template, name))})
         return dataclasses.replace(template, **self.values(theta))
+
+    def structural(self) -> "GainSpace":
+        """The space as a compiled problem holds it (static: part of what a compilation is keyed on): a matrix
+        gain's start left out, since :meth:`controller` takes it from the template, traced data, so that
+        designs of one shape (LQG designs of other weights) share one compilation."""
+        if self.matrix is None:
+            return self
+        return self._replace(matrix=self.matrix._replace(start=None))
 
     def coordinates(self, controller) -> np.ndarray:
         """The coordinates ``θ`` of ``controller``'s gains (inverse of :meth:`values`)."""

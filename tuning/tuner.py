@@ -250,6 +250,27 @@ def tune(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objecti
                       compile_time=outs[0].compile_time, backoffs=int(outs[0].backoffs[0]), rounds=tuple(found.rounds))
 
 
+def evaluate(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objective=obj.DEFAULT,
+             gains: Gains = Gains(), optimizer: optimize.Optimizer = optimize.Optimizer(), scenarios=None,
+             tracks=None, constraints=None, seeds=None, validation: Holdout | None = None) -> dict:
+    """``controller`` measured as :func:`tune` measures its start, without tuning: ``{"training": report}``
+    and, with ``validation``, ``"validation"``; each report ``{"cost", "entries", "mean"}``
+    (:func:`tuning.measure.summary`: every entry's objective and :data:`~tuning.measure.METRIC_NAMES`).
+
+    With the arguments of a :func:`tune` of a controller of the same kind and shapes (the same gains,
+    optimizer, objective, constraints and sets; other values of the gains and of the controller's other
+    parameters), it runs that tuning's compiled report program: measuring further designs (another skyhook
+    gain, an LQG design of other weights) in the same process compiles nothing.  Raises ``ValueError`` as
+    :func:`tune` does, before anything is compiled."""
+    prep = prepare(vehicle, bridge, controller, speeds=speeds, run=run, objective=objective, gains=gains,
+                   optimizer=optimizer, scenarios=scenarios, tracks=tracks, constraints=constraints, seeds=seeds)
+    held = _holdout(validation, vehicle, bridge, controller, speeds, run, objective, gains, optimizer, scenarios,
+                    tracks, constraints, seeds)
+    measure = memoised(prep, held)
+    theta = prep.space.coordinates(prep.template)
+    return {"training": measure(theta), **({} if held is None else {"validation": measure(theta, True)})}
+
+
 def _checkpoint(checkpoint):
     """The checked :class:`~tuning.checkpoint.Checkpoint` (its folder made: every input is validated by now)."""
     if checkpoint is None:

@@ -29,6 +29,7 @@ import numpy as np
 
 import tuning
 import vbi_jax as vj
+from tuning.measure import per_entry
 from vbi_jax import io, lqg
 from vbi_jax import irregularity as ir
 from vbi_jax.metrics import pooled
@@ -108,13 +109,43 @@ def summarise(values: dict) -> dict:
     return out
 
 
-def _tune(start, train: dict, valid: dict, dt: float, max_steps: int):
+def protocol(train: dict, valid: dict, dt: float, max_steps: int) -> dict:
+    """What every tuning of the study and :func:`measured` share (:func:`tuning.tune`'s keyword arguments
+    beside the plant and the controller): the training set, the validation set, the objective, the
+    constraints and the optimiser."""
+    return dict(speeds=train["speeds"], run=run_for(dt), objective=OBJECTIVE, tracks=train["tracks"],
+                seeds=list(TRAIN_NOISE), constraints=CONSTRAINTS,
+                validation=tuning.Holdout(speeds=valid["speeds"], scenarios=valid["scenarios"], tracks=valid["tracks"],
+                                          seeds=list(VALID_NOISE)),
+                optimizer=tuning.Optimizer(max_steps=max_steps))
+
+
+def _tune(start, setup: dict):
     """One tuning of ``start`` on the training set, measured on the validation set."""
-    return tuning.tune(vj.paper_bogie(), vj.paper_bridge(), start, speeds=train["speeds"], run=run_for(dt),
-                       objective=OBJECTIVE, tracks=train["tracks"], seeds=list(TRAIN_NOISE), constraints=CONSTRAINTS,
-                       validation=tuning.Holdout(speeds=valid["speeds"], scenarios=valid["scenarios"],
-                                                 tracks=valid["tracks"], seeds=list(VALID_NOISE)),
-                       optimizer=tuning.Optimizer(max_steps=max_steps))
+    return tuning.tune(vj.paper_bogie(), vj.paper_bridge(), start, **setup)
+
+
+VALUES = tuple(dict.fromkeys(list(COLUMNS) + list(CONSTRAINTS)))
+"""The per-entry metrics :func:`summarise` reads."""
+
+
+def reported(reports: dict) -> dict:
+    """A tuner's reports of the two sets (``{"training": report, "validation": report}``, each
+    :func:`tuning.measure.summary`'s) as the table's rows: ``{set: summarise(per-entry values)}``."""
+    return {k: summarise({n: np.asarray(v) for n, v in per_entry(r, VALUES).items()}) for k, r in reports.items()}
+
+
+def measured(controller, setup: dict) -> dict:
+    """The table's rows of ``controller`` (of a kind the study tunes), measured on both sets by the report
+    program of that kind's tuning (:func:`tuning.evaluate` with the tunings' :func:`protocol`): no
+    compilation of its own."""
+    return reported(tuning.evaluate(vj.paper_bogie(), vj.paper_bridge(), controller, **setup))
+
+
+def tuned_rows(r, when: str) -> dict:
+    """The table's rows of a tuning ``r``'s start (``when="before"``) or result (``"after"``), from its own
+    reports of the training and validation sets."""
+    return reported({"training": r.metrics[when], "validation": r.metrics["validation"][when]})
 
 
 def tuning_record(r) -> dict:
@@ -154,6 +185,7 @@ def write(out: str | Path = "results/control", quick: bool = False) -> list[Path
     veh = vj.paper_bogie()
     sensors = vj.Sensors()
     train, valid, entries = training_and_validation_sets(quick)
+    setup = protocol(train, valid, dt, steps)
     design = lqg.lqg(veh, 300 / 3.6, ACTUATOR, sensors, dt)
     starts = {"Skyhook tuned": vj.Skyhook(2e4, ACTUATOR, sensors=sensors),
               "Skyhook tuned (2nd start)": vj.Skyhook(1e5, ACTUATOR, sensors=sensors),
@@ -165,20 +197,22 @@ def write(out: str | Path = "results/control", quick: bool = False) -> list[Path
     tuned = {}
     for name, c in starts.items():
         t0 = time.perf_counter()
-        tuned[name] = _tune(c, train, valid, dt, steps)
+        tuned[name] = _tune(c, setup)
         print(f"control: {name} tuned in {time.perf_counter() - t0:.0f} s ({tuned[name].status})", flush=True)
-    controllers = {"passive": vj.Passive(vj.Actuator(bump_stop=ACTUATOR.bump_stop)),
-                   "PID (paper gains)": vj.PID(*vj.controllers.PAPER_PID_GAINS, ACTUATOR, sensors),
-                   "SMC (paper gains)": vj.paper_smc(actuator=ACTUATOR, sensors=sensors),
-                   "LQG": design, **{n: r.controller for n, r in tuned.items()},
-                   "LQR (exact state, reference)": lqg.lqr(veh, 300 / 3.6, ACTUATOR)}
-    # every evaluation runs both sets (30 crossings) in one sweep, so that each kind of controller compiles once
-    rows = {name: {k: summarise(v) for k, v in evaluate_sets(c, entries, dt).items()} for name, c in controllers.items()}
-    fronts = {"LQG, force weight": [(w, summarise(evaluate_sets(lqg.lqg(veh, 300 / 3.6, ACTUATOR, sensors, dt,
-                                                                         lqg.Weights(force=w)), entries, dt)["validation"]))
-                                    for w in ((1000.0,) if quick else LQG_FORCES)],
-              "Skyhook, c_sky": [(c, summarise(evaluate_sets(vj.Skyhook(c, ACTUATOR, sensors=sensors), entries,
-                                                             dt)["validation"]))
+    # The kinds the study tunes are measured by their tunings' reports (the paper's PID gains and the LQG design
+    # are the starts of "PID tuned" and "LQG, K tuned"; the fronts run the same report programs); the others
+    # run both sets (30 crossings) in one sweep each.
+    swept = {"passive": vj.Passive(vj.Actuator(bump_stop=ACTUATOR.bump_stop)),
+             "SMC (paper gains)": vj.paper_smc(actuator=ACTUATOR, sensors=sensors),
+             "LQR (exact state, reference)": lqg.lqr(veh, 300 / 3.6, ACTUATOR)}
+    rows = {name: {k: summarise(v) for k, v in evaluate_sets(c, entries, dt).items()} for name, c in swept.items()}
+    rows = {"passive": rows["passive"], "PID (paper gains)": tuned_rows(tuned["PID tuned"], "before"),
+            "SMC (paper gains)": rows["SMC (paper gains)"], "LQG": tuned_rows(tuned["LQG, K tuned"], "before"),
+            **{n: tuned_rows(r, "after") for n, r in tuned.items()},
+            "LQR (exact state, reference)": rows["LQR (exact state, reference)"]}
+    fronts = {"LQG, force weight": [(w, measured(lqg.lqg(veh, 300 / 3.6, ACTUATOR, sensors, dt, lqg.Weights(force=w)),
+                                                 setup)["validation"]) for w in ((1000.0,) if quick else LQG_FORCES)],
+              "Skyhook, c_sky": [(c, measured(vj.Skyhook(c, ACTUATOR, sensors=sensors), setup)["validation"])
                                  for c in ((2e4,) if quick else SKYHOOK_SWEEP)]}
     records = {n: tuning_record(r) for n, r in tuned.items()}
     checks = _checks(rows, records)
