@@ -78,10 +78,11 @@ class Data(NamedTuple):
 
 
 class Structure(NamedTuple):
-    """Static choices: gain space (:meth:`~tuning.gains.GainSpace.structural`), objective (its terms and reduction; the penalty and temperature it
-    carries are the defaults: the values are :class:`Data`'s), the longest entry's steps, whether a
-    group holds several entries, the entries (the groups' last ones past it pad the last group), control
-    period in steps, modes, the loop's executor, body DOFs, and the constrained metrics' names."""
+    """Static choices: gain space (its :meth:`~tuning.gains.GainSpace.structural` part), objective (its terms
+    and reduction; the penalty and temperature it carries are the defaults: the values are :class:`Data`'s),
+    the longest entry's steps, whether a group holds several entries, the entries (the groups' last ones
+    past it pad the last group), control period in steps, modes, the loop's executor, body DOFs, and the
+    constrained metrics' names."""
 
     space: GainSpace
     objective: Objective
@@ -188,8 +189,8 @@ def build(entries: list[Entry], grouped: list[list[Entry]], template, space: Gai
                              multipliers=jnp.zeros((len(constraints.names),)), rho=jnp.asarray(RHO0))
     static = objective._replace(penalty=Objective._field_defaults["penalty"],
                                 temperature=Objective._field_defaults["temperature"])
-    structure = Structure(space=space.structural(), objective=static, n_steps=max(e.n_steps for e in entries), batched=batched,
-                          n_entries=len(entries),
+    structure = Structure(space=space.structural(), objective=static, n_steps=max(e.n_steps for e in entries),
+                          batched=batched, n_entries=len(entries),
                           control_every=control_every, n_modes=run.n_modes, executor=executor,
                           body_dofs=entries[0].vehicle.n_dofs, constraints=constraints.names)
     return data, structure

@@ -187,9 +187,10 @@ def write(out: str | Path = "results/control", quick: bool = False) -> list[Path
     train, valid, entries = training_and_validation_sets(quick)
     setup = protocol(train, valid, dt, steps)
     design = lqg.lqg(veh, 300 / 3.6, ACTUATOR, sensors, dt)
+    paper_pid = vj.PID(*vj.controllers.PAPER_PID_GAINS, ACTUATOR, sensors)
     starts = {"Skyhook tuned": vj.Skyhook(2e4, ACTUATOR, sensors=sensors),
               "Skyhook tuned (2nd start)": vj.Skyhook(1e5, ACTUATOR, sensors=sensors),
-              "PID tuned": vj.PID(*vj.controllers.PAPER_PID_GAINS, ACTUATOR, sensors),
+              "PID tuned": paper_pid,
               "PID tuned (2nd start)": vj.PID(*(3 * g for g in vj.controllers.PAPER_PID_GAINS), ACTUATOR, sensors),
               "LQG, K tuned": design}
     if quick:  # the second starts are the published run's re-tuning check
