@@ -220,10 +220,9 @@ def tune(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), objecti
       ValueError: bad input, naming the parameter, before anything is compiled.
     """
     start = time.perf_counter()
-    prep = prepare(vehicle, bridge, controller, speeds=speeds, run=run, objective=objective, gains=gains,
-                   optimizer=optimizer, scenarios=scenarios, tracks=tracks, constraints=constraints, seeds=seeds)
-    held = _holdout(validation, vehicle, bridge, controller, speeds, run, objective, gains, optimizer, scenarios,
-                    tracks, constraints, seeds)
+    prep, held = _problems(vehicle, bridge, controller, validation, dict(
+        speeds=speeds, run=run, objective=objective, gains=gains, optimizer=optimizer, scenarios=scenarios,
+        tracks=tracks, constraints=constraints, seeds=seeds))
     checkpoint = _checkpoint(checkpoint)
     theta0 = prep.space.coordinates(prep.template)
     signature = json.dumps({"settings": plain(prep.settings.to_json()), "controller": type(controller).__name__,
@@ -262,13 +261,19 @@ def evaluate(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), obj
     parameters), it runs that tuning's compiled report program: measuring further designs (another skyhook
     gain, an LQG design of other weights) in the same process compiles nothing.  Raises ``ValueError`` as
     :func:`tune` does, before anything is compiled."""
-    prep = prepare(vehicle, bridge, controller, speeds=speeds, run=run, objective=objective, gains=gains,
-                   optimizer=optimizer, scenarios=scenarios, tracks=tracks, constraints=constraints, seeds=seeds)
-    held = _holdout(validation, vehicle, bridge, controller, speeds, run, objective, gains, optimizer, scenarios,
-                    tracks, constraints, seeds)
+    prep, held = _problems(vehicle, bridge, controller, validation, dict(
+        speeds=speeds, run=run, objective=objective, gains=gains, optimizer=optimizer, scenarios=scenarios,
+        tracks=tracks, constraints=constraints, seeds=seeds))
     measure = memoised(prep, held)
     theta = prep.space.coordinates(prep.template)
     return {"training": measure(theta), **({} if held is None else {"validation": measure(theta, True)})}
+
+
+def _problems(vehicle, bridge, controller, validation, setup: dict) -> tuple[Prepared, Prepared | None]:
+    """The training set's problem and the held-out set's (``None`` without ``validation``), every argument
+    checked before anything is compiled; ``setup``: :func:`prepare`'s keyword arguments."""
+    return (prepare(vehicle, bridge, controller, **setup),
+            _holdout(validation, vehicle, bridge, controller, **setup))
 
 
 def _checkpoint(checkpoint):

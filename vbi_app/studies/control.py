@@ -206,11 +206,11 @@ def write(out: str | Path = "results/control", quick: bool = False) -> list[Path
     swept = {"passive": vj.Passive(vj.Actuator(bump_stop=ACTUATOR.bump_stop)),
              "SMC (paper gains)": vj.paper_smc(actuator=ACTUATOR, sensors=sensors),
              "LQR (exact state, reference)": lqg.lqr(veh, 300 / 3.6, ACTUATOR)}
-    rows = {name: {k: summarise(v) for k, v in evaluate_sets(c, entries, dt).items()} for name, c in swept.items()}
-    rows = {"passive": rows["passive"], "PID (paper gains)": tuned_rows(tuned["PID tuned"], "before"),
-            "SMC (paper gains)": rows["SMC (paper gains)"], "LQG": tuned_rows(tuned["LQG, K tuned"], "before"),
+    by_sweep = {name: {k: summarise(v) for k, v in evaluate_sets(c, entries, dt).items()} for name, c in swept.items()}
+    rows = {"passive": by_sweep["passive"], "PID (paper gains)": tuned_rows(tuned["PID tuned"], "before"),
+            "SMC (paper gains)": by_sweep["SMC (paper gains)"], "LQG": tuned_rows(tuned["LQG, K tuned"], "before"),
             **{n: tuned_rows(r, "after") for n, r in tuned.items()},
-            "LQR (exact state, reference)": rows["LQR (exact state, reference)"]}
+            "LQR (exact state, reference)": by_sweep["LQR (exact state, reference)"]}
     fronts = {"LQG, force weight": [(w, measured(lqg.lqg(veh, 300 / 3.6, ACTUATOR, sensors, dt, lqg.Weights(force=w)),
                                                  setup)["validation"]) for w in ((1000.0,) if quick else LQG_FORCES)],
               "Skyhook, c_sky": [(c, measured(vj.Skyhook(c, ACTUATOR, sensors=sensors), setup)["validation"])
