@@ -119,8 +119,8 @@ def test_auto_gradient_chooses_by_the_number_of_coordinates():
 
 
 def test_the_tuner_step_differentiates_by_the_chosen_mode(monkeypatch):
-    # The step's evaluation (called back from the L-BFGS step, inline in Adam's) wraps its cost in
-    # forward_mode exactly when asked to (traced, not run).
+    # The step's evaluation (called back from the L-BFGS step, inline in Adam's) takes its cost's value
+    # and gradient from value_and_grad_forward exactly when asked to (traced, not run).
     from functools import partial
 
     from tuning import optimize
@@ -129,9 +129,9 @@ def test_the_tuner_step_differentiates_by_the_chosen_mode(monkeypatch):
 
     def counting(f):
         calls.append(f)
-        return forward_mode(f)
+        return value_and_grad_forward(f)
 
-    monkeypatch.setattr(optimize, "forward_mode", counting)
+    monkeypatch.setattr(optimize, "value_and_grad_forward", counting)
     prep = prepare(vj.paper_bogie(), vj.paper_bridge(), vj.paper_pid(vj.Actuator(force_limit=1e3)), speeds=SPEED,
                    run=vj.Run(duration=0.05))
     theta = prep.space.coordinates(prep.template)

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from vbi_jax.derivatives import forward_mode
+from vbi_jax.derivatives import value_and_grad_forward
 from vbi_jax.validate import check_int, check_nonnegative, check_positive
 
 from . import problem
@@ -89,7 +89,7 @@ class Method(NamedTuple):
     per step), cosine-decayed to ``final_fraction`` of it over ``decay_steps``; ``max_norm``: the
     global-norm clip (of the gradient for Adam, of the search direction for L-BFGS, in log units);
     ``memory``: L-BFGS memory; ``max_linesearch``: evaluations per L-BFGS line search; ``gradient``:
-    ``"forward"`` (the cost's gradient by forward mode, :func:`vbi_jax.derivatives.forward_mode`:
+    ``"forward"`` (the cost's gradient by forward mode, :func:`vbi_jax.derivatives.value_and_grad_forward`:
     one rollout carrying a tangent per coordinate, memory independent of its length) or
     ``"reverse"`` (reverse mode through the rollout; for many coordinates)."""
 
@@ -139,11 +139,14 @@ def init_state(method: Method, theta) -> LoopState:
 
 def value_and_grad(theta, data: problem.Data, *, structure: problem.Structure, gradient: str):
     """The log-cost :func:`tuning.problem.cost` at ``theta`` (n,) and its gradient (n,), by forward
-    (``gradient="forward"``) or reverse mode."""
+    (``gradient="forward"``) or reverse mode.  Forward mode takes both from one forward pass with a
+    tangent per coordinate (:func:`vbi_jax.derivatives.value_and_grad_forward`) rather than reverse
+    mode over :func:`~vbi_jax.derivatives.forward_mode`'s rule, the same arithmetic (equal to rounding),
+    whose linearisation partially evaluates the whole forward-mode rollout while tracing it."""
     def cost(th, d):
         return problem.cost(th, d, structure)
 
-    return jax.value_and_grad(forward_mode(cost) if gradient == "forward" else cost)(theta, data)
+    return (value_and_grad_forward if gradient == "forward" else jax.value_and_grad)(cost)(theta, data)
 
 
 compiled_value_and_grad = jax.jit(value_and_grad, static_argnames=("structure", "gradient"))
