@@ -4,9 +4,9 @@ Tuning differentiates a scalar cost (RMS acceleration over a rollout of 10⁴–
 with respect to a handful of gains.  Reverse mode through ``lax.scan`` stores (or recomputes)
 every step and runs a second, backward scan; forward mode carries ``n`` tangents through the
 same forward scan, so its cost is the forward pass plus ``n`` tangent columns, and its memory does
-not grow with the number of steps.  Measured here (``vbi-jax bench``, 2-core CPU): 1.7–2.5× the
-forward pass for the paper's three PID gains against 5.7–8.5× for reverse mode, and below reverse
-mode up to a few tens of parameters.  Like any ``jax.custom_jvp``, ``f`` must not close over
+not grow with the number of steps.  For the few gains a controller has it costs a fraction of reverse
+mode (``results/bench.md`` has the latest measurement, ``docs/performance.md`` how it grows with
+``n``).  Like any ``jax.custom_jvp``, ``f`` must not close over
 values being differentiated by an outer transformation (pass them as arguments).
 
 * :func:`value_and_grad_forward` — ``(value, gradient)`` of ``f(x, *args)`` w.r.t. ``x`` (any
@@ -30,9 +30,8 @@ from jax.custom_derivatives import SymbolicZero
 from jax.flatten_util import ravel_pytree
 
 FORWARD_MAX_PARAMETERS = 16
-"""Above this many parameters the tuner's ``gradient="auto"`` uses reverse mode (measured in one run
-on the paper case: forward mode 1.6–1.7× the forward pass for 1–3 parameters, 2.4× for 8, 3.6× for
-16; reverse mode 7.3× in the same run)."""
+"""Above this many parameters the tuner's ``gradient="auto"`` uses reverse mode (the measurements
+behind the choice: ``docs/performance.md``, "Forward or reverse mode")."""
 
 
 def _scalar(y, name: str):
