@@ -62,9 +62,8 @@ def control_figures(dt: float, sensors, rate_limit: bool) -> dict:
     _, _, entries = control.training_and_validation_sets(False)
     out = {}
     for name, c in control_controllers(dt, sensors, rate_limit).items():
-        values = control.evaluate(c, entries["training"], dt)
-        out[name] = {k: np.asarray(float(np.mean(values[k]) if how == "mean" else np.max(values[k])))
-                     for k, (_, how) in control.COLUMNS.items()}
+        row = control.summarise(control.evaluate(c, entries["training"], dt))
+        out[name] = {k: row[k] for k in control.COLUMNS}
     return out
 
 
