@@ -230,6 +230,17 @@ def test_lbfgs_stops_at_a_rejected_step_from_a_fresh_state_which_would_repeat_ex
     assert spent[0] == spent[1] > 1
 
 
+def test_gradient_norms_stay_finite_where_the_entries_are_past_the_square_roots_overflow():
+    # a step into a destabilised loop gives entries past 1e154, whose squares overflow; the norm is finite
+    g = np.array([[3.0, 4.0], [3e200, -4e200], [np.inf, 1.0], [np.nan, 1.0], [0.0, 0.0], [1e-300, 0.0]])
+    with np.errstate(all="raise"):
+        got = loop.grad_norms(g)
+    np.testing.assert_allclose(got[[0, 1, 5]], [5.0, 5e200, 1e-300], rtol=1e-15)
+    assert np.isposinf(got[2]) and np.isnan(got[3]) and got[4] == 0.0
+    rows = np.random.default_rng(0).normal(size=(5, 7))
+    np.testing.assert_array_equal(loop.grad_norms(rows), np.linalg.norm(rows, axis=-1))  # the published histories'
+
+
 def test_adam_lowers_the_cost():
     r = tuning.tune(BOGIE, BRIDGE, limited(vj.Skyhook(c_sky=5000.0), 500.0), speeds=SPEED, run=vj.Run(duration=0.4),
                     optimizer=tuning.Optimizer("adam", max_steps=15, rtol=0.0))

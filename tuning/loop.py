@@ -30,6 +30,22 @@ def costs(log_values):
         return np.exp(log_values)
 
 
+def grad_norms(grads) -> np.ndarray:
+    """Euclidean norms along the last axis of ``grads`` (B, n).  A row whose squares overflow (entries past
+    1e154: a step into a destabilised loop) or underflow is scaled by its largest entry first, so that its
+    finite norm is not ``inf`` (or 0); the others are ``np.linalg.norm``'s, to the bit.  A row holding
+    ``inf`` has an infinite norm, one holding ``nan`` a ``nan`` norm."""
+    g = np.asarray(grads, dtype=float)
+    with np.errstate(over="ignore", under="ignore"):
+        norms = np.linalg.norm(g, axis=-1)
+    peak = np.abs(g).max(axis=-1, initial=0.0)
+    rescale = np.isfinite(peak) & (peak > 0) & ((norms == np.inf) | (norms == 0))
+    if rescale.any():
+        scale = np.where(rescale, peak, 1.0)
+        norms = np.where(rescale, scale * np.linalg.norm(g / scale[..., None], axis=-1), norms)
+    return norms
+
+
 class Outcome(NamedTuple):
     """What :func:`run` returns (leading axis B for a batch of problems).
 
@@ -136,7 +152,7 @@ def run(theta0, data: problem.Data, structure: problem.Structure, method: Method
         done, state, hist, loop = ckpt.load(checkpoint.path, signature, template, stopping.max_steps)
         return _iterate(d, state, stopping, callback, start, hist, loop, done, checkpoint, signature)
     state, evaluations, backoffs, compile_time = _start(d, theta0, batched, max_backoff, start)
-    hist = {"cost": [costs(d.col(state.value))], "grad_norm": [np.linalg.norm(d.col(state.grad), axis=-1)],
+    hist = {"cost": [costs(d.col(state.value))], "grad_norm": [grad_norms(d.col(state.grad))],
             "theta": [d.col(state.theta)], "evaluations": [evaluations.copy()], "accepted": [np.ones(d.size, bool)]}
     best_theta, best_value = d.col(state.theta).copy(), d.col(state.value).copy()
     loop = {"best_theta": best_theta, "best_value": best_value, "status": np.asarray(["max_steps"] * d.size),
@@ -160,7 +176,7 @@ def _iterate(d: Driver, state, stopping: Stopping, callback, start, hist, loop, 
             break
         state = d.call(state, book["active"])
         value, ok = d.col(state.value), d.col(state.accepted)
-        gnorm = np.linalg.norm(d.col(state.grad), axis=-1)
+        gnorm = grad_norms(d.col(state.grad))
         theta_now, evaluations = d.col(state.theta), d.col(state.evaluations)
         for i in np.flatnonzero(book["active"]):
             status[i] = _judge(book, i, bool(ok[i]), value[i], gnorm[i], theta_now[i], stopping, d.method,
