@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .pytree import pytree_dataclass, static_field
+from .small_linalg import solve_positive
 
 ACTUATIONS = ("primary", "secondary")
 
@@ -152,7 +153,7 @@ def static_axle_loads(mass_weight, axle_map, k, sec_map, ks, wheel_mass, axle_lo
     if nb == 0:
         return wheel_mass * gravity + axle_loads
     K = (_quad(axle_map[None], k[None]) + _quad(sec_map[None], ks[None]))[0]
-    r_s = jnp.linalg.solve(K, mass_weight)
+    r_s = solve_positive(K, mass_weight)  # K is symmetric positive definite
     return k * (axle_map @ r_s) + wheel_mass * gravity + axle_loads
 
 

@@ -29,6 +29,7 @@ from .coupled import Kinematics
 from .params import Vehicle
 from .pytree import pytree_dataclass, static_field
 from .sensors import Measurement, Sensors, check_sensors
+from .small_linalg import solve_blocks
 from .train import Train
 from .validate import NONNEGATIVE, POSITIVE, check_choice, check_ranges, is_concrete
 
@@ -245,8 +246,8 @@ class SMC:
             f_y = kin.point_acc - jnp.ravel(jnp.matmul(asm_ops.input_blocks(plant), applied))
         else:
             f_y = passive_point_acceleration(plant, kin)
-        rhs = jnp.reshape(-self.alpha * kin.point_vel - f_y, (V, nu, 1))
-        u_eq = jnp.ravel(jnp.linalg.solve(asm_ops.input_blocks(plant), rhs))
+        rhs = jnp.reshape(-self.alpha * kin.point_vel - f_y, (V, nu))
+        u_eq = jnp.ravel(solve_blocks(asm_ops.input_blocks(plant), rhs))
         s = self.sliding_variable(kin)
         return u_eq + self.k * switching(self.boundary, s, self.phi), state
 

@@ -26,6 +26,7 @@ from .bridge import ModalBridge, ModalProperties, modal_properties, mode_shapes,
 from .irregularity import rail_profile
 from .assembly import Assembly, bmatvec, forces
 from .params import Bridge
+from .small_linalg import solve_positive
 
 
 @pytree_dataclass
@@ -115,34 +116,6 @@ def rmatvec(A, y):
     return jnp.sum(A * y[:, None], axis=0)
 
 
-def small_solve(A, b):
-    """Solve ``A x = b`` for a small (m, m) ``A`` whose leading minors are positive.
-
-    ``N I + D ΦᵀΦ`` (D ≥ 0 diagonal) is such a matrix: it is similar to a
-    symmetric positive definite one, so elimination needs no pivoting.
-    Gaussian elimination unrolled over the static size ``m``:
-    a handful of fused elementwise operations instead of a LAPACK call per
-    evaluation (``m`` is the number of axles, 1 or 2 for the paper's vehicles).
-    """
-    m = A.shape[0]
-    if m == 1:
-        return b / A[0]
-    if m == 2:  # Cramer's rule: a few scalar operations that fuse with their neighbours
-        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-        return jnp.stack([A[1, 1] * b[0] - A[0, 1] * b[1], A[0, 0] * b[1] - A[1, 0] * b[0]]) / det
-    for k in range(m - 1):
-        f = A[k + 1:, k] / A[k, k]
-        A = A.at[k + 1:, :].add(-f[:, None] * A[k:k + 1, :])
-        b = b.at[k + 1:].add(-f * b[k])
-    x = [None] * m
-    for k in reversed(range(m)):
-        acc = b[k]
-        for j in range(k + 1, m):
-            acc = acc - A[k, j] * x[j]
-        x[k] = acc / A[k, k]
-    return jnp.stack(x)
-
-
 def split_state(system: CoupledSystem, x):
     """``(r, ṙ, q, q̇)`` views of the flat state ``x`` (n_state,)."""
     nb, n = system.n_body, system.n_modes
@@ -192,29 +165,17 @@ def _assemble_geometry(system: CoupledSystem, t, xi, on, shape, slope, curvature
     ddphi = None if curvature is None else mask * curvature
     if direct_inverse(m, n):
         mass = N * jnp.eye(n, dtype=phi.dtype) + (phi * mw[:, None]).T @ phi
-        minv = solve_small_or_dense(mass, jnp.eye(n, dtype=phi.dtype))
+        minv = solve_positive(mass, jnp.eye(n, dtype=phi.dtype))
         return Geometry(t=t, on_span=on, phi=phi, dphi=dphi, woodbury=None, rail=rail, minv=minv, ddphi=ddphi)
     gram = jnp.stack([matvec(phi, phi[j]) for j in range(m)], axis=1) if m <= UNROLL_CONTRACTION else phi @ phi.T
     coupling = N * jnp.eye(m, dtype=gram.dtype) + mw[:, None] * gram
-    woodbury = solve_small_or_dense(coupling, jnp.diag(mw))
+    woodbury = solve_positive(coupling, jnp.diag(mw))
     return Geometry(t=t, on_span=on, phi=phi, dphi=dphi, woodbury=woodbury, rail=rail, ddphi=ddphi)
 
 
 def direct_inverse(n_axles: int, n_modes: int) -> bool:
     """Whether the beam's mass matrix is inverted directly (n × n) rather than by Woodbury (m × m)."""
     return n_axles > n_modes
-
-
-SMALL_SOLVE_MAX = 8
-"""Systems up to this size are solved by unrolled elimination; larger ones by LAPACK (``jnp.linalg.solve``)."""
-
-
-def solve_small_or_dense(A, B):
-    """``A⁻¹ B`` for a small ``A`` (see :func:`small_solve`), column by column, or by LAPACK beyond
-    :data:`SMALL_SOLVE_MAX` (outside the time loop either way: the geometry is vectorised over steps)."""
-    if A.shape[0] > SMALL_SOLVE_MAX:
-        return jnp.linalg.solve(A, B)
-    return jnp.stack([small_solve(A, B[:, j]) for j in range(B.shape[1])], axis=1)
 
 
 def geometry(system: CoupledSystem, t) -> Geometry:

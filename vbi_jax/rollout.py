@@ -41,7 +41,7 @@ from .pytree import pytree_dataclass, static_field
 from .reduce import Context
 from .sensors import chain as sensor_chain
 from .sensors import sensors_of
-from .trajectory import Status, first_failure, from_records
+from .trajectory import SERIES, Status, first_failure, from_records
 from .validate import check_int
 
 CHUNK_ELEMENTS = 1 << 22
@@ -377,14 +377,17 @@ def rollout(crossing: Crossing, reducer, executor: Executor = Executor()):
     def to_samples(records, ks, starts):
         return from_records(system, records, ks, c.dt, actuator, starts, loop.layout)
 
-    def sample_shapes(n: int):
-        """The shapes of ``n`` samples (nothing traced into the program)."""
-        return jax.eval_shape(to_samples, jax.ShapeDtypeStruct((n, loop.record_size), dtype),
-                              jax.ShapeDtypeStruct((n,), jnp.int32),
-                              jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct((n,) + a.shape, a.dtype),
-                                                     loop.carry0[4]))
+    # the shapes of one sample (nothing traced into the program): the reducers only size their state by it
+    sample = jax.eval_shape(to_samples, jax.ShapeDtypeStruct((1, loop.record_size), dtype),
+                            jax.ShapeDtypeStruct((1,), jnp.int32),
+                            jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct((1,) + a.shape, a.dtype),
+                                                   loop.carry0[4]))
 
-    sample = sample_shapes(1)  # the reducers only size their state by it
+    def sample_shapes(n: int):
+        """The shapes of ``n`` samples: one sample's, ``n`` along every series (tracing the samples again for
+        them would trace the dynamics once more)."""
+        return sample._replace(**{f: jax.ShapeDtypeStruct((n,) + getattr(sample, f).shape[1:], getattr(sample, f).dtype)
+                                  for f in SERIES if getattr(sample, f) is not None})
     ctx = Context(dt=c.dt, n_steps=c.n_steps, n_valid=c.n_valid, actuator=actuator, dtype=dtype, sample=sample)
 
     def chunk_step(acc, index):
