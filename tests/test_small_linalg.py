@@ -19,8 +19,9 @@ def spd(rng, m):
 
 @pytest.mark.parametrize("m", range(1, SMALL_SOLVE_MAX + 3))
 def test_positive_solves_match_lapack(m):
-    # float64 elimination of a matrix of condition ~1e6–1e8: LAPACK's pivoted LU and the unrolled
-    # elimination (no pivoting: none is needed for SPD) agree to a few hundred ulps of the solution.
+    # float64 solves of matrices of condition 3e5–3e6 (1 for m = 1): LAPACK's pivoted LU and the unrolled
+    # elimination (no pivoting: none is needed for SPD) each err by about cond(A)·ε relative, so they agree
+    # within 1e-13·cond(A), about 450 times that.
     rng = np.random.default_rng(m)
     A, b, B = spd(rng, m), rng.standard_normal(m), rng.standard_normal((m, 3))
     tol = 1e-13 * np.linalg.cond(A)
