@@ -107,7 +107,7 @@ def test_auto_gradient_chooses_by_the_number_of_coordinates():
     pid = vj.paper_pid(vj.Actuator(force_limit=1e3))
     few = prepare(vj.paper_bogie(), vj.paper_bridge(), pid, **base)
     assert few.space.size == 3 and few.method.gradient == "forward"
-    assert few.structure.executor.unroll == 2 and few.structure.executor.block == 1  # one flat loop, unroll 2
+    assert few.structure.executor.unroll == 1 and few.structure.executor.block == 1  # one flat loop, not unrolled
     trn = vj.zeng2014_train("TMMTTM")  # 24 primary actuators × 3 gains each
     many = prepare(trn, vj.zeng2014_bridge(), pid, gains=tuning.Gains(per_actuator=True), **base)
     assert many.space.size == 72 > FORWARD_MAX_PARAMETERS and many.method.gradient == "reverse"

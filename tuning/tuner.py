@@ -159,8 +159,9 @@ def prepare(vehicle, bridge, controller, *, speeds, run: vj.Run = vj.Run(), obje
         raise ValueError("scenarios must share one vehicle structure (kind, body DOFs, axle and vehicle counts)")
     grouped = problem.group_entries(entries, default_groups(len(entries)))
     optimizer = optimizer.resolved(space.size, FORWARD_MAX_PARAMETERS)
-    # measured fastest: unroll 2 for forward mode (warm L-BFGS 0.59 s against 0.86 s), 1 for reverse
-    executor = FLAT.replace(unroll=2 if optimizer.gradient == "forward" else 1, chunk=problem.CHUNK_STEPS)
+    # one flat loop, not unrolled, in either mode: faster to compile, and faster to run with sensors
+    # (docs/performance.md, "The tuner's loop")
+    executor = FLAT.replace(unroll=1, chunk=problem.CHUNK_STEPS)
     data, structure = problem.build(entries, grouped, template, space, objective, run, every, executor, constraints)
     settings = Settings(run=run, speeds=speeds, objective=objective, actuator=template.actuator, space=space,
                         per_actuator=bool(gains.per_actuator), optimizer=optimizer, n_scenarios=len(scenarios),

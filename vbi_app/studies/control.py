@@ -53,6 +53,9 @@ bogie itself reaches 0.88 at 350 km/h on this track (the unsprung mass sets it; 
 changes it much): 0.6 is infeasible for every controller, so the limit here only keeps a controller from
 making it worse than the passive bogie's worst case, rounded up."""
 OBJECTIVE = "rms_body_acc_wk"
+MAX_STEPS = 200
+"""The tunings' iteration limit, above what each of them takes to converge (the relative-improvement stop):
+the LQG's K, sixteen coordinates, is the slowest (``results/README.md`` has its history)."""
 LQG_FORCES = (250.0, 500.0, 1000.0, 2000.0, 4000.0)
 SKYHOOK_SWEEP = (5e3, 1e4, 2e4, 4e4, 8e4)
 COLUMNS = {"rms_body_acc_wk": ("Wk RMS [m/s²]", "mean"), "en12299_nz": ("N_z (EN 12299, indicative)", "mean"),
@@ -181,7 +184,7 @@ def write(out: str | Path = "results/control", quick: bool = False) -> list[Path
     files = io.Staged(out)
     started = time.perf_counter()
     dt = 5e-4 if quick else 1e-4
-    steps = 2 if quick else 40
+    steps = 2 if quick else MAX_STEPS
     veh = vj.paper_bogie()
     sensors = vj.Sensors()
     train, valid, entries = training_and_validation_sets(quick)
