@@ -55,7 +55,7 @@ making it worse than the passive bogie's worst case, rounded up."""
 OBJECTIVE = "rms_body_acc_wk"
 MAX_STEPS = 200
 """The tunings' iteration limit, above what each of them takes to converge (the relative-improvement stop):
-the LQG's K, sixteen coordinates, is the slowest (``results/README.md`` has its history)."""
+the LQG's K, sixteen coordinates, is the slowest (``results/README.md``, Changes, has what it took)."""
 LQG_FORCES = (250.0, 500.0, 1000.0, 2000.0, 4000.0)
 SKYHOOK_SWEEP = (5e3, 1e4, 2e4, 4e4, 8e4)
 COLUMNS = {"rms_body_acc_wk": ("Wk RMS [m/s²]", "mean"), "en12299_nz": ("N_z (EN 12299, indicative)", "mean"),
