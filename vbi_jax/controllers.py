@@ -241,13 +241,14 @@ class SMC:
     def command(self, state, kin: Kinematics, ctx: ControlContext):
         plant = ctx.assembly() if self.model is None else self.model.assemble(statics=False)
         V, nu = plant.n_vehicles, plant.actuators_per_block
+        blocks = asm_ops.input_blocks(plant)  # (V, nu, nu): each block's point accelerations per unit force
         if isinstance(kin, Measurement):  # time-delay estimate from the measured acceleration and force
             applied = jnp.reshape(kin.force, (V, nu, 1))
-            f_y = kin.point_acc - jnp.ravel(jnp.matmul(asm_ops.input_blocks(plant), applied))
+            f_y = kin.point_acc - jnp.ravel(jnp.matmul(blocks, applied))
         else:
             f_y = passive_point_acceleration(plant, kin)
         rhs = jnp.reshape(-self.alpha * kin.point_vel - f_y, (V, nu))
-        u_eq = jnp.ravel(solve_blocks(asm_ops.input_blocks(plant), rhs))
+        u_eq = jnp.ravel(solve_blocks(blocks, rhs))
         s = self.sliding_variable(kin)
         return u_eq + self.k * switching(self.boundary, s, self.phi), state
 
