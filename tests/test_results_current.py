@@ -18,6 +18,7 @@ import vbi_jax as vj
 from tuning.measure import metrics_at
 from tuning.tuner import prepare
 from vbi_app.studies import control, paper, rough_track, train, tuning_cases
+from vbi_jax import lqg
 
 RESULTS = pathlib.Path(__file__).resolve().parents[1] / "results"
 REL = 1e-9
@@ -177,6 +178,20 @@ def test_the_control_study_is_current():
     pid = vj.PID(**summary["tuning"]["PID tuned"]["gains"], actuator=control.ACTUATOR, sensors=vj.Sensors())
     fresh = control.summarise(control.evaluate(pid, entries["training"], summary["settings"]["dt_s"]))
     close(fresh, summary["controllers"]["PID tuned"]["training"], where="PID tuned")
+
+
+def test_the_control_studys_tuned_observer_feedback_is_current():
+    # The LQG design with its committed tuned K, measured on both sets by the program its tuning reports with:
+    # its table rows.  (Not by the sweep as the PID above: this K's high-gain loop through the sensors' quanta
+    # moves its cost by ~2e-4 at a last-bit change of K, results/README.md, so another program's rounding is
+    # another figure at that level.)
+    summary = load("control/summary.json")
+    dt = summary["settings"]["dt_s"]
+    train_set, valid_set, _ = control.training_and_validation_sets(quick=False)
+    design = lqg.lqg(vj.paper_bogie(), 300 / 3.6, control.ACTUATOR, vj.Sensors(), dt)
+    tuned = dataclasses.replace(design, K=np.asarray(summary["tuning"]["LQG, K tuned"]["gains"]["K"]))
+    fresh = control.measured(tuned, control.protocol(train_set, valid_set, dt, control.MAX_STEPS))
+    close(fresh, summary["controllers"]["LQG, K tuned"], where="LQG, K tuned")
 
 
 def test_the_hslm_check_is_current():

@@ -247,6 +247,23 @@ def test_adam_lowers_the_cost():
     assert r.metrics["after"]["cost"] < 0.9 * r.metrics["before"]["cost"]
 
 
+def test_the_direction_clip_and_memory_reach_the_compiled_step():
+    """``max_norm`` and ``memory`` reach the compiled L-BFGS step (a tighter clip of the first search
+    direction takes the line search elsewhere), and the settings carry them only when they are not the
+    defaults (so a default tuning's ``tune.json`` and checkpoint signature are unchanged)."""
+    start = limited(vj.Skyhook(c_sky=5000.0), 500.0)
+    args = dict(speeds=SPEED, run=vj.Run(duration=0.4))
+    held_opt = steps(1, max_norm=1e-3, memory=3)
+    method = prepare(BOGIE, BRIDGE, start, optimizer=held_opt, **args).method
+    assert (method.max_norm, method.memory) == (1e-3, 3)
+    free = tuning.tune(BOGIE, BRIDGE, start, optimizer=steps(1), **args)
+    held = tuning.tune(BOGIE, BRIDGE, start, optimizer=held_opt, **args)
+    first = lambda r: float(np.ravel(r.history["gains"]["c_sky"])[1])
+    assert first(held) != first(free)
+    assert {"lbfgs_memory", "max_norm"}.isdisjoint(free.settings.to_json())
+    assert held.settings.to_json()["lbfgs_memory"] == 3 and held.settings.to_json()["max_norm"] == 1e-3
+
+
 def test_bounds_and_per_actuator_gains():
     r = tuning.tune(BOGIE, BRIDGE, limited(vj.paper_pid(), 306.0), speeds=SPEED, run=vj.Run(duration=0.4),
                     gains=tuning.Gains(("kd",), {"kd": (1e4, 2.5e4)}, per_actuator=True), optimizer=steps(10))
@@ -294,6 +311,8 @@ def test_objective_parsing():
     (dict(optimizer=tuning.Optimizer("sgd")), "Optimizer.method"),
     (dict(optimizer=tuning.Optimizer(gradient="sideways")), "Optimizer.gradient"),
     (dict(optimizer="lbfgs"), "optimizer must be a tuning.Optimizer"),
+    (dict(optimizer=tuning.Optimizer(memory=0)), r"Optimizer.memory.*\[1, 1000\]"),
+    (dict(optimizer=tuning.Optimizer(max_norm=0.0)), "Optimizer.max_norm"),
     (dict(objective=tuning.Objective((("rms_body_acc", 1.0),), reduction="median")), "reduction"),
     (dict(objective=tuning.Objective((("rms_body_acc", 1.0),), reduction="softmax", temperature=0.0)),
      "temperature"),

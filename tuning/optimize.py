@@ -51,13 +51,18 @@ class Optimizer(NamedTuple):
     ``gradient``: ``"forward"`` (forward mode: one rollout carrying a tangent per tuned coordinate,
     memory independent of the rollout's length), ``"reverse"`` (its cost does not grow with the number
     of coordinates) or ``"auto"``: forward up to :data:`vbi_jax.derivatives.FORWARD_MAX_PARAMETERS`
-    coordinates.  Both give the same gradient to rounding."""
+    coordinates.  Both give the same gradient to rounding.  ``memory``: the correction pairs L-BFGS keeps
+    (1 … 1000); ``max_norm``: the longest step, the global-norm clip of L-BFGS's search direction or of
+    Adam's gradient (> 0), in the coordinates (log units for gains, so 2 is a factor e² at most; for a
+    matrix's entries, fractions of their start: :mod:`tuning.gains`)."""
 
     method: str = "lbfgs"
     max_steps: int = 50
     rtol: float = 1e-4
     learning_rate: float = 0.1
     gradient: str = "auto"
+    memory: int = 10
+    max_norm: float = 2.0
 
     def resolved(self, n_coordinates: int, forward_max: int) -> "Optimizer":
         """``self`` validated (``ValueError`` by name), ``gradient="auto"`` resolved for ``n_coordinates``."""
@@ -68,11 +73,13 @@ class Optimizer(NamedTuple):
         max_steps = check_int("Optimizer.max_steps", self.max_steps, lower=1, upper=100_000)
         check_nonnegative("Optimizer.rtol", self.rtol)
         check_positive("Optimizer.learning_rate", self.learning_rate)
+        memory = check_int("Optimizer.memory", self.memory, lower=1, upper=1000)
+        check_positive("Optimizer.max_norm", self.max_norm)
         gradient = self.gradient
         if gradient == "auto":
             gradient = "forward" if n_coordinates <= forward_max else "reverse"
         return self._replace(max_steps=max_steps, rtol=float(self.rtol), learning_rate=float(self.learning_rate),
-                             gradient=gradient)
+                             gradient=gradient, memory=memory, max_norm=float(self.max_norm))
 
     def method_settings(self) -> "Method":
         """The compiled step's static :class:`Method`.  Settings the chosen method does not use stay at
@@ -80,8 +87,8 @@ class Optimizer(NamedTuple):
         compiled step)."""
         if self.method == "adam":
             return Method(name="adam", gradient=self.gradient, learning_rate=self.learning_rate,
-                          decay_steps=self.max_steps)
-        return Method(name=self.method, gradient=self.gradient)
+                          decay_steps=self.max_steps, max_norm=self.max_norm)
+        return Method(name=self.method, gradient=self.gradient, max_norm=self.max_norm, memory=self.memory)
 
 
 class Method(NamedTuple):

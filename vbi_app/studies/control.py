@@ -56,6 +56,12 @@ OBJECTIVE = "rms_body_acc_wk"
 MAX_STEPS = 200
 """The tunings' iteration limit, above what each of them takes to converge (the relative-improvement stop):
 the LQG's K, sixteen coordinates, is the slowest (``results/README.md``, Changes, has what it took)."""
+K_MEMORY, K_MAX_NORM = 20, 8.0
+"""The L-BFGS memory and direction clip of the LQG K's tuning (:class:`tuning.Optimizer`'s ``memory`` and
+``max_norm``; the other tunings keep the defaults, 10 and 2).  Its sixteen coordinates are fractions of the
+LQG design's entries, which the tuning moves by tens to hundreds of times themselves along a long valley: with
+the defaults the relative-improvement stop fired after 108 evaluations at a training cost 79 % above where
+these settings end (``results/README.md``, Changes, 2026-12-25, evening)."""
 LQG_FORCES = (250.0, 500.0, 1000.0, 2000.0, 4000.0)
 SKYHOOK_SWEEP = (5e3, 1e4, 2e4, 4e4, 8e4)
 COLUMNS = {"rms_body_acc_wk": ("Wk RMS [m/s²]", "mean"), "en12299_nz": ("N_z (EN 12299, indicative)", "mean"),
@@ -201,7 +207,8 @@ def write(out: str | Path = "results/control", quick: bool = False) -> list[Path
     tuned = {}
     for name, c in starts.items():
         t0 = time.perf_counter()
-        tuned[name] = _tune(c, setup)
+        tuned[name] = _tune(c, {**setup, "optimizer": setup["optimizer"]._replace(memory=K_MEMORY, max_norm=K_MAX_NORM)}
+                            if isinstance(c, vj.ObserverFeedback) else setup)
         print(f"control: {name} tuned in {time.perf_counter() - t0:.0f} s ({tuned[name].status})", flush=True)
     # The kinds the study tunes are measured by their tunings' reports (the paper's PID gains and the LQG design
     # are the starts of "PID tuned" and "LQG, K tuned"; the fronts run the same report programs); the others
