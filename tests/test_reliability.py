@@ -271,6 +271,49 @@ def test_ctrl_c_ends_the_command_line_with_status_130_and_one_line(tmp_path):
     assert lines[-1].startswith("vbi-jax: interrupted") and "Traceback" not in err.decode()
 
 
+def _processes_naming(text: str) -> list[int]:
+    """The pids of this machine's processes whose command line contains ``text``."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                if entry.isdigit() and text.encode() in f.read():
+                    pids.append(int(entry))
+        except OSError:
+            continue
+    return pids
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc to find the lanes")
+def test_sigterm_stops_reproduce_and_its_lanes(tmp_path):
+    # `kill` (SIGTERM) of a parallel reproduce: it interrupts its lanes as Ctrl-C does instead of leaving them
+    # running on their own, and exits with 143 (128 + 15) and the one line.
+    out = tmp_path / "marker-sigterm-lanes"
+    proc = subprocess.Popen([sys.executable, "-m", "vbi_app", "reproduce", "--quick", "--only", "paper,hslm",
+                             "--jobs", "2", "--out", str(out / "paper"), "--hslm-out", str(out / "hslm")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.time() + 120
+        while len(_processes_naming(str(out))) < 3 and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.1)  # the parent and both lanes are running
+        assert proc.poll() is None and len(_processes_naming(str(out))) >= 3, "the lanes did not start"
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err.decode()[-2000:]
+    assert "vbi-jax: interrupted" in err.decode()
+    deadline = time.time() + 30
+    while _processes_naming(str(out)) and time.time() < deadline:
+        time.sleep(0.2)
+    left = _processes_naming(str(out))
+    for pid in left:  # so that a failure leaves nothing running
+        os.kill(pid, signal.SIGKILL)
+    assert not left, "a lane outlived reproduce"
+
+
 def test_a_result_set_is_checked_before_the_run_and_written_whole(tmp_path, capsys):
     # peaks.json is a directory: refused before the run, the previous time_history.csv untouched
     out = tmp_path / "sim"
@@ -288,17 +331,24 @@ def test_a_result_set_is_checked_before_the_run_and_written_whole(tmp_path, caps
     assert not (tmp_path / "sw").exists()
 
 
-def test_sigint_while_a_result_set_is_written_arrives_after_its_last_file(tmp_path, monkeypatch):
+def _signalling_after_the_first_file(monkeypatch, sig) -> list:
+    """``io.write_bytes_atomic`` sending this process ``sig`` once its first file is written; the names
+    written so far."""
     written = []
     real = io.write_bytes_atomic
 
-    def write_and_interrupt(path, data):
+    def write_and_signal(path, data):
         out = real(path, data)
         written.append(path.name)
         if len(written) == 1:
-            os.kill(os.getpid(), signal.SIGINT)  # held back until the set is whole
+            os.kill(os.getpid(), sig)  # held back until the set is whole
         return out
-    monkeypatch.setattr(io, "write_bytes_atomic", write_and_interrupt)
+    monkeypatch.setattr(io, "write_bytes_atomic", write_and_signal)
+    return written
+
+
+def test_sigint_while_a_result_set_is_written_arrives_after_its_last_file(tmp_path, monkeypatch):
+    written = _signalling_after_the_first_file(monkeypatch, signal.SIGINT)
     files = {"a.csv": b"1\n", "b.json": b"{}\n", "c.png": b"\x89PNG"}
     # Python's own handler, whatever this process inherited (a worker restarted after a crash ignores
     # SIGINT, and write_set rightly keeps an ignored interrupt ignored)
@@ -310,3 +360,15 @@ def test_sigint_while_a_result_set_is_written_arrives_after_its_last_file(tmp_pa
     finally:
         signal.signal(signal.SIGINT, previous)
     assert written == list(files) and all((tmp_path / "set" / n).read_bytes() == d for n, d in files.items())
+
+
+def test_sigterm_while_a_result_set_is_written_arrives_after_its_last_file(tmp_path, monkeypatch):
+    # (through a handler of the test's: the default action would end the test's process)
+    written, received = _signalling_after_the_first_file(monkeypatch, signal.SIGTERM), []
+    files = {"a.csv": b"1\n", "b.json": b"{}\n"}
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: received.append(list(written)))
+    try:
+        io.write_set(tmp_path / "set", files)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert received == [list(files)]  # delivered once, after the last file

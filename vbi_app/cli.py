@@ -295,33 +295,39 @@ def main(argv: Sequence[str] | None = None) -> int:
         if interrupted:  # also when something on the way caught the KeyboardInterrupt: never exit 0 after Ctrl-C
             print("vbi-jax: interrupted; every file written so far is whole, the set of results may not be",
                   file=sys.stderr)
-            return INTERRUPTED
+            signals = [x for x in interrupted if type(x) is int]  # (KeyboardInterrupt alone appends True)
+            return 128 + signals[-1] if signals else INTERRUPTED
         return rc
 
 
 INTERRUPTED = 130
-"""The exit status after SIGINT (128 + 2, the shells' convention)."""
+"""The exit status after SIGINT (128 + 2, the shells' convention); after SIGTERM it is 143 (128 + 15)."""
 
 
 @contextlib.contextmanager
 def _interrupts():
-    """Record every SIGINT while the command runs (then raise KeyboardInterrupt as Python does), so that
-    :func:`main` exits with :data:`INTERRUPTED` even if the exception was swallowed on the way."""
-    seen: list[bool] = []
+    """Record every SIGINT and SIGTERM while the command runs (its number; then raise KeyboardInterrupt as
+    Python does for SIGINT), so that :func:`main` exits with 128 + that number even if the exception was
+    swallowed on the way.  SIGTERM (``kill``, a batch system's time limit) thus stops the command as Ctrl-C
+    does: ``reproduce`` interrupts its lanes (:func:`vbi_app.reproduce.run_lanes`) instead of leaving them
+    running on their own, and a result set being written is finished first."""
+    seen: list[int | bool] = []
 
-    def on_sigint(signum, frame):
-        seen.append(True)
+    def on_signal(signum, frame):
+        seen.append(int(signum))
         raise KeyboardInterrupt
 
-    try:
-        previous = signal.signal(signal.SIGINT, on_sigint)
-    except ValueError:  # not the main thread: leave the handler alone
-        previous = None
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            previous[sig] = signal.signal(sig, on_signal)
+        except ValueError:  # not the main thread: leave the handlers alone
+            break
     try:
         yield seen
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGINT, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 if __name__ == "__main__":

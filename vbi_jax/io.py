@@ -74,12 +74,12 @@ def check_outputs(folder: str | os.PathLike, names: Sequence[str]) -> Path:
 
 def write_set(folder: str | os.PathLike, files: dict[str, bytes]) -> list[Path]:
     """A result set: every file of ``files`` (name → contents) into ``folder`` (made if need be), each
-    atomically, with SIGINT held back until the last one is in place — so an interrupted run leaves the
+    atomically, with SIGINT and SIGTERM held back until the last one is in place — so an interrupted run leaves the
     previous set or the new one, never a mix of both (the interrupt is delivered right after)."""
     out = ensure_dir(check_outputs(folder, list(files)))
     for parent in sorted({(out / name).parent for name in files}):
         ensure_dir(parent)
-    with _sigint_held():
+    with _signals_held():
         return [write_bytes_atomic(out / name, data) for name, data in files.items()]
 
 
@@ -122,24 +122,30 @@ class Staged:
 
 
 @contextlib.contextmanager
-def _sigint_held():
-    """SIGINT deferred for the duration: recorded by a temporary handler, then handed to the previous one
-    on exit (a signal mask would not do: the kernel delivers a process's signal to any thread that does
-    not block it, and jax runs threads of its own).  Outside the main thread, where Python cannot set
-    handlers, a no-op."""
+def _signals_held():
+    """SIGINT and SIGTERM deferred for the duration: recorded by temporary handlers, then handed to the
+    previous ones on exit (a signal mask would not do: the kernel delivers a process's signal to any thread
+    that does not block it, and jax runs threads of its own).  Outside the main thread, where Python cannot
+    set handlers, a no-op."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     pending: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: pending.append(signum))
+    held = (signal.SIGINT, signal.SIGTERM)
+    previous = {sig: signal.signal(sig, lambda signum, frame: pending.append(signum)) for sig in held}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)  # None: not set from Python
-        if pending and callable(previous):
-            previous(signal.SIGINT, None)
-        elif pending and previous != signal.SIG_IGN:
-            raise KeyboardInterrupt
+        for sig in held:
+            signal.signal(sig, signal.SIG_DFL if previous[sig] is None else previous[sig])  # None: not set from Python
+        for sig in dict.fromkeys(pending):
+            handler = previous[sig]
+            if callable(handler):
+                handler(sig, None)
+            elif handler in (signal.SIG_DFL, None):
+                if sig == signal.SIGINT:
+                    raise KeyboardInterrupt
+                signal.raise_signal(sig)  # the default action, now that the set is whole
 
 
 def csv_bytes(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> bytes:
