@@ -52,9 +52,9 @@ class Optimizer(NamedTuple):
     memory independent of the rollout's length), ``"reverse"`` (its cost does not grow with the number
     of coordinates) or ``"auto"``: forward up to :data:`vbi_jax.derivatives.FORWARD_MAX_PARAMETERS`
     coordinates.  Both give the same gradient to rounding.  ``memory``: the correction pairs L-BFGS keeps
-    (1 … 1000); ``max_norm``: the longest step, the global-norm clip of L-BFGS's search direction or of
-    Adam's gradient (> 0), in the coordinates (log units for gains, so 2 is a factor e² at most; for a
-    matrix's entries, fractions of their start: :mod:`tuning.gains`)."""
+    (1 … 1000); ``max_norm``: the global-norm clip of L-BFGS's search direction (its line search's first
+    trial step, which it may lengthen) or of Adam's gradient (> 0), in the coordinates (log units for
+    gains, where 2 is a factor e²; for a matrix's entries, fractions of their start: :mod:`tuning.gains`)."""
 
     method: str = "lbfgs"
     max_steps: int = 50

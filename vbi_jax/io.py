@@ -74,8 +74,8 @@ def check_outputs(folder: str | os.PathLike, names: Sequence[str]) -> Path:
 
 def write_set(folder: str | os.PathLike, files: dict[str, bytes]) -> list[Path]:
     """A result set: every file of ``files`` (name → contents) into ``folder`` (made if need be), each
-    atomically, with SIGINT and SIGTERM held back until the last one is in place — so an interrupted run leaves the
-    previous set or the new one, never a mix of both (the interrupt is delivered right after)."""
+    atomically, with SIGINT and SIGTERM held back until the last one is in place — so an interrupted run
+    leaves the previous set or the new one, never a mix of both (the interrupt is delivered right after)."""
     out = ensure_dir(check_outputs(folder, list(files)))
     for parent in sorted({(out / name).parent for name in files}):
         ensure_dir(parent)
