@@ -42,8 +42,10 @@ class Settings(NamedTuple):
                   "constraint_tol": self.constraints.tol} if self.constraints else {})
         extra.update(hardware_json(a, self.sensors, self.n_seeds))
         defaults = optimize.Optimizer._field_defaults  # set only when not the default: the keys tune.json has carried
-        extra.update({key: getattr(opt, name) for name, key in (("memory", "lbfgs_memory"), ("max_norm", "max_norm"))
-                      if getattr(opt, name) != defaults[name] and (name != "memory" or opt.method == "lbfgs")})
+        if opt.method == "lbfgs" and opt.memory != defaults["memory"]:
+            extra["lbfgs_memory"] = opt.memory
+        if opt.max_norm != defaults["max_norm"]:
+            extra["max_norm"] = opt.max_norm
         return {**extra, "objective": o.describe(), "objective_units": o.units,
                 "window": run.window if isinstance(run.window, str) else list(run.window),
                 "speeds_m_s": list(self.speeds), "speeds_kmh": [v * 3.6 for v in self.speeds],

@@ -291,27 +291,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"vbi-jax: error: {exc}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:
-            interrupted.append(True)
+            if not interrupted:  # raised without a signal of ours: counts as Ctrl-C
+                interrupted.append(signal.SIGINT)
         if interrupted:  # also when something on the way caught the KeyboardInterrupt: never exit 0 after Ctrl-C
             print("vbi-jax: interrupted; every file written so far is whole, the set of results may not be",
                   file=sys.stderr)
-            signals = [x for x in interrupted if type(x) is int]  # (KeyboardInterrupt alone appends True)
-            return 128 + signals[-1] if signals else INTERRUPTED
+            return 128 + interrupted[-1]
         return rc
-
-
-INTERRUPTED = 130
-"""The exit status after SIGINT (128 + 2, the shells' convention); after SIGTERM it is 143 (128 + 15)."""
 
 
 @contextlib.contextmanager
 def _interrupts():
     """Record every SIGINT and SIGTERM while the command runs (its number; then raise KeyboardInterrupt as
-    Python does for SIGINT), so that :func:`main` exits with 128 + that number even if the exception was
-    swallowed on the way.  SIGTERM (``kill``, a batch system's time limit) thus stops the command as Ctrl-C
-    does: ``reproduce`` interrupts its lanes (:func:`vbi_app.reproduce.run_lanes`) instead of leaving them
-    running on their own, and a result set being written is finished first."""
-    seen: list[int | bool] = []
+    Python does for SIGINT), so that :func:`main` exits with 128 + that number (the shells' convention: 130
+    after SIGINT, 143 after SIGTERM) even if the exception was swallowed on the way.  SIGTERM (``kill``, a
+    batch system's time limit) thus stops the command as Ctrl-C does: ``reproduce`` interrupts its lanes
+    (:func:`vbi_app.reproduce.run_lanes`) instead of leaving them running on their own, and a result set
+    being written is finished first."""
+    seen: list[int] = []
 
     def on_signal(signum, frame):
         seen.append(int(signum))

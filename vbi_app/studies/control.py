@@ -204,11 +204,11 @@ def write(out: str | Path = "results/control", quick: bool = False) -> list[Path
               "LQG, K tuned": design}
     if quick:  # the second starts are the published run's re-tuning check
         starts = {k: v for k, v in starts.items() if "2nd" not in k}
+    k_setup = {**setup, "optimizer": setup["optimizer"]._replace(memory=K_MEMORY, max_norm=K_MAX_NORM)}
     tuned = {}
     for name, c in starts.items():
         t0 = time.perf_counter()
-        tuned[name] = _tune(c, {**setup, "optimizer": setup["optimizer"]._replace(memory=K_MEMORY, max_norm=K_MAX_NORM)}
-                            if isinstance(c, vj.ObserverFeedback) else setup)
+        tuned[name] = _tune(c, k_setup if isinstance(c, vj.ObserverFeedback) else setup)
         print(f"control: {name} tuned in {time.perf_counter() - t0:.0f} s ({tuned[name].status})", flush=True)
     # The kinds the study tunes are measured by their tunings' reports (the paper's PID gains and the LQG design
     # are the starts of "PID tuned" and "LQG, K tuned"; the fronts run the same report programs); the others
