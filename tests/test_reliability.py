@@ -314,6 +314,62 @@ def test_sigterm_stops_reproduce_and_its_lanes(tmp_path):
     assert not left, "a lane outlived reproduce"
 
 
+def test_ctrl_c_inside_a_garbage_collector_callback_still_stops_the_command(tmp_path):
+    # CPython discards an exception raised in a gc callback (jax registers one, and a SIGINT's handler often runs
+    # in it while a program is traced): the command ran on to its end and wrote its files. Now the signal is
+    # delivered again outside the callback, and the command stops before writing anything.
+    out = tmp_path / "sim"
+    code = f"""
+import gc, os, signal, sys
+from vbi_app import cli
+armed = [True]
+def interrupt_inside(phase, info):
+    handler = signal.getsignal(signal.SIGINT)
+    if armed and phase == "start" and callable(handler) and handler is not signal.default_int_handler:
+        armed.clear()  # the command's handler is installed: Ctrl-C now, handled inside this callback
+        os.kill(os.getpid(), signal.SIGINT)
+        for _ in range(10000):
+            pass
+gc.callbacks.append(interrupt_inside)
+sys.exit(cli.main(["simulate", "--speed-kmh", "300", "--dt", "4e-4", "--duration", "0.2", "--out", {str(out)!r}]))
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 130, proc.stderr[-2000:]
+    assert "vbi-jax: interrupted" in proc.stderr and "Exception ignored" not in proc.stderr, proc.stderr[-2000:]
+    assert not (out / "time_history.csv").exists(), "the command ran on after Ctrl-C"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the parent-death signal is Linux's")
+@pytest.mark.parametrize("after", [1.0, 6.0])
+def test_a_killed_reproduce_leaves_no_lane_running(tmp_path, after):
+    # `kill -9` of a parallel reproduce, which no handler sees: the kernel stops its lanes (PR_SET_PDEATHSIG)
+    # instead of leaving them running on their own; a lane whose parent died while it was starting (1 s: still
+    # importing) stops on its own. The published stages (minutes each) are started so that without it both
+    # lanes would outlive the deadline; with it they stop within seconds.
+    out = tmp_path / "marker-sigkill-lanes"
+    proc = subprocess.Popen([sys.executable, "-m", "vbi_app", "reproduce", "--only", "paper,tuning", "--jobs", "2",
+                             "--out", str(out / "paper"), "--tuning-out", str(out / "tuning")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 120
+        while len(_processes_naming(str(out))) < 3 and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.1)  # the parent and both lanes are running
+        assert proc.poll() is None and len(_processes_naming(str(out))) >= 3, "the lanes did not start"
+        time.sleep(after)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    deadline = time.time() + 20
+    while _processes_naming(str(out)) and time.time() < deadline:
+        time.sleep(0.2)
+    left = _processes_naming(str(out))
+    for pid in left:  # so that a failure leaves nothing running
+        os.kill(pid, signal.SIGKILL)
+    assert not left, "a lane outlived a killed reproduce"
+
+
 def test_a_result_set_is_checked_before_the_run_and_written_whole(tmp_path, capsys):
     # peaks.json is a directory: refused before the run, the previous time_history.csv untouched
     out = tmp_path / "sim"

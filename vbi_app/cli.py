@@ -14,9 +14,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import os
 import signal
 import sys
+import threading
 from typing import Sequence
 
 import jax
@@ -307,11 +309,18 @@ def _interrupts():
     after SIGINT, 143 after SIGTERM) even if the exception was swallowed on the way.  SIGTERM (``kill``, a
     batch system's time limit) thus stops the command as Ctrl-C does: ``reproduce`` interrupts its lanes
     (:func:`vbi_app.reproduce.run_lanes`) instead of leaving them running on their own, and a result set
-    being written is finished first."""
+    being written is finished first.  CPython discards an exception raised inside a garbage-collector
+    callback (jax registers one), so a signal that arrives there is delivered again 10 ms later instead of
+    raised: without that, a command interrupted at such a moment ran on to its end."""
     seen: list[int] = []
 
     def on_signal(signum, frame):
         seen.append(int(signum))
+        if in_gc_callback(frame):
+            again = threading.Timer(0.01, os.kill, (os.getpid(), signum))
+            again.daemon = True  # a command that ends first exits with the status ``seen`` gives
+            again.start()
+            return
         raise KeyboardInterrupt
 
     previous = {}
@@ -325,6 +334,16 @@ def _interrupts():
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+def in_gc_callback(frame) -> bool:
+    """Whether ``frame`` (a signal handler's) runs inside one of :data:`gc.callbacks`."""
+    codes = {getattr(cb, "__code__", None) for cb in gc.callbacks} - {None}
+    while frame is not None:
+        if frame.f_code in codes:
+            return True
+        frame = frame.f_back
+    return False
 
 
 if __name__ == "__main__":

@@ -330,6 +330,8 @@ def bench(args) -> int:
 
 def reproduce_all(args) -> int:
     """``vbi-jax reproduce``: the paper's figures and the studies into results/."""
+    if args.lane_timings:  # one lane of a parallel run: it stops when the parent dies, also by kill -9
+        reproduce.stop_with_parent()
     outs = {stage: getattr(args, dest) for stage, dest in OUT_OPTIONS.items()}
     stages = reproduce.select(args.only, args.skip)
     jobs = reproduce.available_cores() if args.jobs is None else check_int("--jobs", args.jobs, lower=1, upper=64)

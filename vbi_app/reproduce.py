@@ -14,10 +14,12 @@ busy, so two lanes use the second core for the other lane's compilation and time
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import signal
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -186,6 +188,29 @@ def lanes(stages: Sequence[str], jobs: int, expected: dict | None = None) -> lis
     return [tuple(s for s in STAGES if s in m) for m in members if m]
 
 
+PR_SET_PDEATHSIG = 1
+"""Linux's ``prctl`` option that asks the kernel for a signal when the process's parent dies."""
+LANE_PARENT = "VBI_JAX_LANE_PARENT"
+"""The environment variable :func:`run_lanes` gives each lane: the process id of the process that started it."""
+
+
+def stop_with_parent() -> None:
+    """In a lane of :func:`run_lanes` (its environment has :data:`LANE_PARENT`), on Linux: have the kernel
+    send this process SIGTERM when the process that started it dies, also by ``kill -9``, which no handler
+    sees, so that the lane stops as after ``kill`` instead of running on by itself; SIGTERM at once if
+    that process is already gone.  Elsewhere nothing."""
+    parent = os.environ.get(LANE_PARENT)
+    if parent is None or not sys.platform.startswith("linux"):
+        return
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return
+    prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+    if os.getppid() != int(parent):  # it died before the request took effect
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def _relay(process: subprocess.Popen, log: Callable[[str], None]) -> None:
     for line in process.stdout:
         log(line.rstrip("\n"))
@@ -197,8 +222,10 @@ def run_lanes(groups: Sequence[tuple[str, ...]], command: Callable[[tuple[str, .
     runs the lane's stages one after another and writes their :class:`Timing` rows to ``timings_path``),
     relaying every line they print to ``log`` as it comes.  Returns the stages' timings in
     :data:`STAGES` order and one line per lane that failed (its stages and exit status).  An interrupt
-    (or any exception here) interrupts the lanes still running and waits for them, so that each
-    stage's own staging leaves no half-written folder."""
+    (or any exception here) stops the lanes still running (SIGTERM) and waits for them, so that each
+    stage's own staging leaves no half-written folder; on Linux a lane is interrupted too when this
+    process dies without a word (``kill -9``), if the lane calls :func:`stop_with_parent` (each
+    lane of ``vbi-jax reproduce`` does)."""
     with tempfile.TemporaryDirectory(prefix="vbi-jax-lanes-") as tmp:
         paths = [Path(tmp) / f"lane{i}.json" for i in range(len(groups))]
         processes = []
@@ -207,7 +234,8 @@ def run_lanes(groups: Sequence[tuple[str, ...]], command: Callable[[tuple[str, .
                 log(f"reproduce: lane {len(processes) + 1}/{len(groups)}: {', '.join(lane)}")
                 processes.append(subprocess.Popen(command(lane, path), stdout=subprocess.PIPE,
                                                   stderr=subprocess.STDOUT, text=True, bufsize=1,
-                                                  env={**os.environ, "PYTHONUNBUFFERED": "1"}))
+                                                  env={**os.environ, "PYTHONUNBUFFERED": "1",
+                                                       LANE_PARENT: str(os.getpid())}))
             relays = [threading.Thread(target=_relay, args=(p, log), daemon=True) for p in processes]
             for t in relays:
                 t.start()
@@ -217,7 +245,9 @@ def run_lanes(groups: Sequence[tuple[str, ...]], command: Callable[[tuple[str, .
         finally:
             for p in processes:
                 if p.poll() is None:
-                    p.send_signal(signal.SIGINT)  # the lane stops as after Ctrl-C
+                    # SIGTERM: the lane stops as after `kill`; one still importing, before its handler is
+                    # installed, ends at once (SIGINT's KeyboardInterrupt can be lost there: jax's gc callback)
+                    p.send_signal(signal.SIGTERM)
                     try:
                         p.wait(timeout=60)
                     except subprocess.TimeoutExpired:
