@@ -284,19 +284,40 @@ def _processes_naming(text: str) -> list[int]:
     return pids
 
 
+def _reproduce_with_running_lanes(args: list[str], out, **popen) -> subprocess.Popen:
+    """``vbi-jax reproduce`` with ``args`` in a subprocess, once its parent and both lanes are running (their
+    command lines name ``out``)."""
+    proc = subprocess.Popen([sys.executable, "-m", "vbi_app", "reproduce", *args], **popen)
+    deadline = time.time() + 120
+    while len(_processes_naming(str(out))) < 3 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    if proc.poll() is not None or len(_processes_naming(str(out))) < 3:
+        proc.kill()
+        pytest.fail("the lanes did not start")
+    return proc
+
+
+def _lanes_left(out, within: float) -> list[int]:
+    """The processes naming ``out`` still running after up to ``within`` seconds; killed, so that a failure
+    leaves nothing running."""
+    deadline = time.time() + within
+    while _processes_naming(str(out)) and time.time() < deadline:
+        time.sleep(0.2)
+    left = _processes_naming(str(out))
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
+    return left
+
+
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc to find the lanes")
 def test_sigterm_stops_reproduce_and_its_lanes(tmp_path):
     # `kill` (SIGTERM) of a parallel reproduce: it interrupts its lanes as Ctrl-C does instead of leaving them
     # running on their own, and exits with 143 (128 + 15) and the one line.
     out = tmp_path / "marker-sigterm-lanes"
-    proc = subprocess.Popen([sys.executable, "-m", "vbi_app", "reproduce", "--quick", "--only", "paper,hslm",
-                             "--jobs", "2", "--out", str(out / "paper"), "--hslm-out", str(out / "hslm")],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = _reproduce_with_running_lanes(["--quick", "--only", "paper,hslm", "--jobs", "2", "--out", str(out / "paper"),
+                                          "--hslm-out", str(out / "hslm")], out,
+                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
-        deadline = time.time() + 120
-        while len(_processes_naming(str(out))) < 3 and time.time() < deadline and proc.poll() is None:
-            time.sleep(0.1)  # the parent and both lanes are running
-        assert proc.poll() is None and len(_processes_naming(str(out))) >= 3, "the lanes did not start"
         time.sleep(1.0)
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=120)
@@ -305,13 +326,7 @@ def test_sigterm_stops_reproduce_and_its_lanes(tmp_path):
             proc.kill()
     assert proc.returncode == 143, err.decode()[-2000:]
     assert "vbi-jax: interrupted" in err.decode()
-    deadline = time.time() + 30
-    while _processes_naming(str(out)) and time.time() < deadline:
-        time.sleep(0.2)
-    left = _processes_naming(str(out))
-    for pid in left:  # so that a failure leaves nothing running
-        os.kill(pid, signal.SIGKILL)
-    assert not left, "a lane outlived reproduce"
+    assert not _lanes_left(out, within=30), "a lane outlived reproduce"
 
 
 def test_ctrl_c_inside_a_garbage_collector_callback_still_stops_the_command(tmp_path):
@@ -347,27 +362,13 @@ def test_a_killed_reproduce_leaves_no_lane_running(tmp_path, after):
     # importing) stops on its own. The published stages (minutes each) are started so that without it both
     # lanes would outlive the deadline; with it they stop within seconds.
     out = tmp_path / "marker-sigkill-lanes"
-    proc = subprocess.Popen([sys.executable, "-m", "vbi_app", "reproduce", "--only", "paper,tuning", "--jobs", "2",
-                             "--out", str(out / "paper"), "--tuning-out", str(out / "tuning")],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.time() + 120
-        while len(_processes_naming(str(out))) < 3 and time.time() < deadline and proc.poll() is None:
-            time.sleep(0.1)  # the parent and both lanes are running
-        assert proc.poll() is None and len(_processes_naming(str(out))) >= 3, "the lanes did not start"
-        time.sleep(after)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    deadline = time.time() + 20
-    while _processes_naming(str(out)) and time.time() < deadline:
-        time.sleep(0.2)
-    left = _processes_naming(str(out))
-    for pid in left:  # so that a failure leaves nothing running
-        os.kill(pid, signal.SIGKILL)
-    assert not left, "a lane outlived a killed reproduce"
+    proc = _reproduce_with_running_lanes(["--only", "paper,tuning", "--jobs", "2", "--out", str(out / "paper"),
+                                          "--tuning-out", str(out / "tuning")], out,
+                                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(after)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert not _lanes_left(out, within=20), "a lane outlived a killed reproduce"
 
 
 def test_a_result_set_is_checked_before_the_run_and_written_whole(tmp_path, capsys):
